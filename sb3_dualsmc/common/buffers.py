@@ -1,0 +1,134 @@
+"""A replay buffer that also stores, per transition, what the DualSMC updates need of the belief and the true state."""
+
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.vec_env import VecNormalize
+
+
+class BeliefReplayBufferSamples(NamedTuple):
+    """A batch of B transitions; shapes in brackets."""
+
+    observations: th.Tensor  # o_t (B, obs_dim)
+    actions: th.Tensor  # a_t, scaled to [-1, 1] (B, A)
+    next_observations: th.Tensor  # o_{t+1} (B, obs_dim)
+    dones: th.Tensor  # terminal, not truncated (B, 1)
+    rewards: th.Tensor  # r_t (B, 1)
+    states: th.Tensor  # true s_t (B, D)
+    next_states: th.Tensor  # true s_{t+1} (B, D)
+    particles: th.Tensor  # the filter's particles weighted by o_t, before resampling (B, K, D)
+    belief_mean: th.Tensor  # (B, D)
+    top_states: th.Tensor  # (B, M, D)
+    top_weights: th.Tensor  # (B, M)
+    hidden_h: th.Tensor  # LSTM state fed into Z with o_t (B, layers, hidden)
+    hidden_c: th.Tensor  # (B, layers, hidden)
+    next_belief_mean: th.Tensor  # the belief after o_{t+1} (B, D)
+    next_top_states: th.Tensor  # (B, M, D)
+    next_top_weights: th.Tensor  # (B, M)
+
+
+BELIEF_FIELDS = (
+    "states",
+    "next_states",
+    "particles",
+    "belief_mean",
+    "top_states",
+    "top_weights",
+    "hidden_h",
+    "hidden_c",
+    "next_belief_mean",
+    "next_top_states",
+    "next_top_weights",
+)
+
+
+class BeliefReplayBuffer(ReplayBuffer):
+    """
+    SB3's ``ReplayBuffer`` plus the belief fields of :class:`BeliefReplayBufferSamples`, stored as float32.
+
+    Write the belief of the current transitions with :meth:`stage` before SB3 calls :meth:`add` (which advances
+    ``pos``); ``add`` refuses a transition whose belief was not staged.
+
+    :param buffer_size: maximum number of transitions (over all envs)
+    :param observation_space: the observation space
+    :param action_space: the action space
+    :param state_dim: D, the size of the true state
+    :param n_particles: K
+    :param top_m: M
+    :param lstm_shape: (layers, hidden) of the observation model's LSTM
+    :param device: where sampled batches go
+    :param n_envs: number of parallel environments
+    :param optimize_memory_usage: not supported (the belief fields have no ``next`` counterpart to share)
+    :param handle_timeout_termination: treat truncations as non-terminal (SB3's default)
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        *,
+        state_dim: int,
+        n_particles: int,
+        top_m: int,
+        lstm_shape: tuple[int, int],
+    ) -> None:
+        if optimize_memory_usage:
+            raise ValueError("BeliefReplayBuffer does not support optimize_memory_usage=True")
+        super().__init__(buffer_size, observation_space, action_space, device, n_envs, False, handle_timeout_termination)
+        size, e = self.buffer_size, self.n_envs
+        shapes = {
+            "states": (state_dim,),
+            "next_states": (state_dim,),
+            "particles": (n_particles, state_dim),
+            "belief_mean": (state_dim,),
+            "top_states": (top_m, state_dim),
+            "top_weights": (top_m,),
+            "hidden_h": tuple(lstm_shape),
+            "hidden_c": tuple(lstm_shape),
+            "next_belief_mean": (state_dim,),
+            "next_top_states": (top_m, state_dim),
+            "next_top_weights": (top_m,),
+        }
+        self.belief_shapes = shapes
+        for name, shape in shapes.items():
+            setattr(self, name, np.zeros((size, e, *shape), dtype=np.float32))
+        self._staged = False
+
+    def stage(self, **fields: np.ndarray) -> None:
+        """Write the belief fields of the transitions about to be added (each of shape (n_envs, ...))."""
+        missing = set(BELIEF_FIELDS) - set(fields)
+        if missing:
+            raise ValueError(f"Missing belief fields: {sorted(missing)}")
+        for name in BELIEF_FIELDS:
+            value = np.asarray(fields[name], dtype=np.float32)
+            expected = (self.n_envs, *self.belief_shapes[name])
+            if value.shape != expected:
+                raise ValueError(f"Belief field {name!r} has shape {value.shape}, expected {expected}")
+            getattr(self, name)[self.pos] = value
+        self._staged = True
+
+    def add(self, obs: Any, next_obs: Any, action: Any, reward: Any, done: Any, infos: list[dict[str, Any]]) -> None:
+        if not self._staged:
+            raise RuntimeError("BeliefReplayBuffer.add() called before stage(): the transition's belief is missing")
+        self._staged = False
+        super().add(obs, next_obs, action, reward, done, infos)
+
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> BeliefReplayBufferSamples:  # type: ignore[override]
+        env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
+        data = [
+            self._normalize_obs(self.observations[batch_inds, env_indices, :], env),
+            self.actions[batch_inds, env_indices, :],
+            self._normalize_obs(self.next_observations[batch_inds, env_indices, :], env),
+            (self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])).reshape(-1, 1),
+            self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env),
+        ]
+        data += [getattr(self, name)[batch_inds, env_indices] for name in BELIEF_FIELDS]
+        return BeliefReplayBufferSamples(*tuple(map(self.to_torch, data)))

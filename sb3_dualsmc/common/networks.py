@@ -1,0 +1,349 @@
+"""
+The five networks of DualSMC (paper, Table "Network details"; REFERENCE.md section 4).
+
+Each network is an ``nn.Module`` that knows nothing about SB3 or about how it is trained:
+
+- :class:`ObservationModel` Z_θ(o_t, s): an observation encoder with an LSTM over the episode's observations and a
+  head that scores a particle state against the encoded observation (a discriminator logit; log Z = log σ(logit));
+- :class:`Proposer` P_φ(o_t, ε): proposes particle states from an observation and Gaussian noise;
+- :class:`TransitionModel` T_ψ(s, a): a Gaussian residual dynamics model s' = s + μ + σ ε, plus a reward head r(s, a)
+  (Algorithm 2, line 6: "ŝ_{i+1}, r_i ~ T_ψ(ŝ_i, a_i)");
+- :class:`TwinCritic` Q_ω(s, a): two Q-networks evaluated in one batched matrix product;
+- :class:`BeliefActor` π_ρ(a | top-M particles, belief mean): a tanh-squashed Gaussian policy on the belief.
+
+All state inputs go through :class:`StateNormalizer`, which maps a bounded state space to [-1, 1].
+"""
+
+import itertools
+import math
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from torch import nn
+
+LOG_STD_MIN = -20.0
+LOG_STD_MAX = 2.0
+
+
+def mlp(input_dim: int, hidden: list[int], output_dim: int, activation: type[nn.Module] = nn.ReLU) -> nn.Sequential:
+    """
+    A fully connected network ``input -> hidden[0] -> ... -> hidden[-1] -> output`` with ``activation`` between layers.
+
+    :param input_dim: size of the input vector
+    :param hidden: widths of the hidden layers
+    :param output_dim: size of the output vector
+    :param activation: activation class used after every hidden layer
+    """
+    layers: list[nn.Module] = []
+    last = input_dim
+    for width in hidden:
+        layers += [nn.Linear(last, width), activation()]
+        last = width
+    layers.append(nn.Linear(last, output_dim))
+    return nn.Sequential(*layers)
+
+
+class StateNormalizer(nn.Module):
+    """
+    Affine map of a state space onto [-1, 1] per bounded dimension (unbounded dimensions pass unchanged).
+
+    :param state_space: the environment's state space (a ``Box``)
+    """
+
+    def __init__(self, state_space: spaces.Box) -> None:
+        super().__init__()
+        low = np.asarray(state_space.low, dtype=np.float64)
+        high = np.asarray(state_space.high, dtype=np.float64)
+        bounded = np.isfinite(low) & np.isfinite(high)
+        center = np.where(bounded, (low + high) / 2.0, 0.0)
+        half = np.where(bounded, (high - low) / 2.0, 1.0)
+        half = np.where(half > 0, half, 1.0)
+        self.register_buffer("center", th.as_tensor(center, dtype=th.float32))
+        self.register_buffer("half_range", th.as_tensor(half, dtype=th.float32))
+        self.register_buffer("low", th.as_tensor(np.where(np.isfinite(low), low, -np.inf), dtype=th.float32))
+        self.register_buffer("high", th.as_tensor(np.where(np.isfinite(high), high, np.inf), dtype=th.float32))
+        self.bounded = bool(bounded.any())
+
+    def forward(self, state: th.Tensor) -> th.Tensor:
+        return (state - self.center) / self.half_range
+
+    def denormalize(self, unit: th.Tensor) -> th.Tensor:
+        """Inverse of :meth:`forward`."""
+        return unit * self.half_range + self.center
+
+    def clamp(self, state: th.Tensor) -> th.Tensor:
+        """Clamp a state into the state space's bounds (particles never leave it)."""
+        return th.clamp(state, self.low, self.high) if self.bounded else state
+
+
+class ObservationModel(nn.Module):
+    """
+    Z_θ(o_t, s): the discriminator of the adversarial particle filter (paper eq. 2).
+
+    The observation goes through an MLP encoder and a multi-layer LSTM that runs over the episode (its hidden state is
+    part of the belief); the resulting feature is concatenated with each (normalised) particle state and scored by
+    an MLP head. The output is a logit: Z = σ(logit), and the filter adds log Z = log σ(logit) to the log-weights.
+
+    :param obs_dim: size of the flat observation
+    :param normalizer: the state normaliser
+    :param encoder_arch: hidden widths of the observation encoder
+    :param feature_dim: size of the encoder's output, fed to the LSTM
+    :param lstm_hidden_size: width of the LSTM
+    :param lstm_layers: number of stacked LSTM layers
+    :param head_arch: hidden widths of the scoring head
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        normalizer: StateNormalizer,
+        encoder_arch: list[int],
+        feature_dim: int,
+        lstm_hidden_size: int,
+        lstm_layers: int,
+        head_arch: list[int],
+    ) -> None:
+        super().__init__()
+        self.normalizer = normalizer
+        state_dim = normalizer.center.shape[0]
+        self.encoder = nn.Sequential(mlp(obs_dim, encoder_arch, feature_dim), nn.ReLU())
+        self.lstm = nn.LSTM(feature_dim, lstm_hidden_size, num_layers=lstm_layers, batch_first=True)
+        self.head = mlp(lstm_hidden_size + state_dim, head_arch, 1)
+        self.lstm_layers = lstm_layers
+        self.lstm_hidden_size = lstm_hidden_size
+
+    def initial_hidden(self, batch_size: int, device: th.device) -> tuple[th.Tensor, th.Tensor]:
+        """Zero LSTM state, each of shape (batch, layers, hidden) (batch first, unlike ``nn.LSTM``)."""
+        zeros = th.zeros(batch_size, self.lstm_layers, self.lstm_hidden_size, device=device)
+        return zeros, zeros.clone()
+
+    def encode(self, obs: th.Tensor, hidden: tuple[th.Tensor, th.Tensor]) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
+        """
+        One LSTM step on the observation.
+
+        :param obs: observations, shape (B, obs_dim)
+        :param hidden: LSTM state (h, c) before o_t, each (B, layers, hidden)
+        :return: the feature of o_t, shape (B, hidden), and the LSTM state after o_t
+        """
+        h, c = hidden
+        out, (h_new, c_new) = self.lstm(
+            self.encoder(obs).unsqueeze(1), (h.transpose(0, 1).contiguous(), c.transpose(0, 1).contiguous())
+        )
+        return out.squeeze(1), (h_new.transpose(0, 1), c_new.transpose(0, 1))
+
+    def logits(self, features: th.Tensor, states: th.Tensor) -> th.Tensor:
+        """
+        Discriminator logits of states given their observation's feature.
+
+        :param features: encoded observations, shape (B, hidden)
+        :param states: states to score, shape (B, P, state_dim), each row paired with its own observation
+        :return: logits, shape (B, P)
+        """
+        n = states.shape[1]
+        x = th.cat([features.unsqueeze(1).expand(-1, n, -1), self.normalizer(states)], dim=-1)
+        return self.head(x).squeeze(-1)
+
+
+class Proposer(nn.Module):
+    """
+    P_φ(o_t, ε): proposes particle states from an observation and noise ε ~ N(0, I) (paper section 4.1).
+
+    Outputs are squashed into the state space's bounds (tanh, then the inverse of the state normaliser) where the
+    state space is bounded.
+
+    :param obs_dim: size of the flat observation
+    :param normalizer: the state normaliser
+    :param encoder_arch: hidden widths of the observation encoder
+    :param feature_dim: size of the observation feature
+    :param noise_dim: size of ε
+    :param head_arch: hidden widths of the head that maps (feature, ε) to a state
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        normalizer: StateNormalizer,
+        encoder_arch: list[int],
+        feature_dim: int,
+        noise_dim: int,
+        head_arch: list[int],
+    ) -> None:
+        super().__init__()
+        self.normalizer = normalizer
+        self.noise_dim = noise_dim
+        state_dim = normalizer.center.shape[0]
+        self.encoder = nn.Sequential(mlp(obs_dim, encoder_arch, feature_dim), nn.ReLU())
+        self.head = mlp(feature_dim + noise_dim, head_arch, state_dim)
+
+    def forward(self, obs: th.Tensor, n_samples: int, generator: th.Generator | None = None) -> th.Tensor:
+        """
+        :param obs: observations, shape (B, obs_dim)
+        :param n_samples: proposals per observation
+        :param generator: source of ε (the global RNG when None)
+        :return: proposed states, shape (B, n_samples, state_dim)
+        """
+        feature = self.encoder(obs)
+        noise = th.randn(obs.shape[0], n_samples, self.noise_dim, device=obs.device, generator=generator, dtype=feature.dtype)
+        x = th.cat([feature.unsqueeze(1).expand(-1, n_samples, -1), noise], dim=-1)
+        out = self.head(x)
+        if self.normalizer.bounded:
+            out = self.normalizer.denormalize(th.tanh(out))
+        return out
+
+
+class TransitionModel(nn.Module):
+    """
+    T_ψ(s, a): Gaussian residual dynamics s' = s + μ_ψ(s, a) + σ_ψ(s, a) ε, and a reward head r_ψ(s, a).
+
+    :param normalizer: the state normaliser
+    :param action_dim: size of the (scaled, [-1, 1]) action
+    :param dynamics_arch: hidden widths of the dynamics network (outputs mean and log-std of the residual)
+    :param reward_arch: hidden widths of the reward network
+    """
+
+    def __init__(self, normalizer: StateNormalizer, action_dim: int, dynamics_arch: list[int], reward_arch: list[int]) -> None:
+        super().__init__()
+        self.normalizer = normalizer
+        self.state_dim = state_dim = normalizer.center.shape[0]
+        self.dynamics = mlp(state_dim + action_dim, dynamics_arch, 2 * state_dim)
+        self.reward = mlp(state_dim + action_dim, reward_arch, 1)
+
+    def distribution(self, states: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :param states: states, shape (..., state_dim)
+        :param actions: scaled actions, shape (..., action_dim)
+        :return: mean and log-std of the residual s' − s, each (..., state_dim)
+        """
+        out = self.dynamics(th.cat([self.normalizer(states), actions], dim=-1))
+        mean, log_std = out.split(self.state_dim, dim=-1)
+        return mean, th.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
+
+    def log_prob(self, states: th.Tensor, actions: th.Tensor, next_states: th.Tensor) -> th.Tensor:
+        """Gaussian log-likelihood of the observed residual, summed over state dimensions, shape (...)."""
+        mean, log_std = self.distribution(states, actions)
+        z = (next_states - states - mean) * th.exp(-log_std)
+        return (-0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+    def predict_reward(self, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """Predicted reward r(s, a), shape (...)."""
+        return self.reward(th.cat([self.normalizer(states), actions], dim=-1)).squeeze(-1)
+
+    def sample(
+        self, states: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None, with_reward: bool = False
+    ) -> tuple[th.Tensor, th.Tensor | None]:
+        """
+        Sample s' ~ T_ψ(· | s, a), clamped to the state space.
+
+        :param states: shape (..., state_dim)
+        :param actions: shape (..., action_dim), broadcast against ``states``' leading dimensions
+        :param generator: source of ε
+        :param with_reward: also return r(s, a)
+        :return: next states (..., state_dim) and rewards (...) or None
+        """
+        actions = actions.expand(*states.shape[:-1], actions.shape[-1])
+        x = th.cat([self.normalizer(states), actions], dim=-1)
+        mean, log_std = self.dynamics(x).split(self.state_dim, dim=-1)
+        log_std = th.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
+        noise = th.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
+        next_states = self.normalizer.clamp(states + mean + th.exp(log_std) * noise)
+        reward = self.reward(x).squeeze(-1) if with_reward else None
+        return next_states, reward
+
+
+class TwinCritic(nn.Module):
+    """
+    Q_ω(s, a): ``n_critics`` Q-networks on the true state, evaluated together as batched matrix products.
+
+    :param normalizer: the state normaliser
+    :param action_dim: size of the scaled action
+    :param net_arch: hidden widths of each Q-network
+    :param n_critics: number of Q-networks (2: clipped double Q)
+    """
+
+    def __init__(self, normalizer: StateNormalizer, action_dim: int, net_arch: list[int], n_critics: int = 2) -> None:
+        super().__init__()
+        self.normalizer = normalizer
+        self.n_critics = n_critics
+        dims = [normalizer.center.shape[0] + action_dim, *net_arch, 1]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for d_in, d_out in itertools.pairwise(dims):
+            w = th.empty(n_critics, d_in, d_out)
+            b = th.empty(n_critics, 1, d_out)
+            for i in range(n_critics):  # same initialisation as nn.Linear, per critic
+                layer = nn.Linear(d_in, d_out)
+                w[i] = layer.weight.detach().T
+                b[i, 0] = layer.bias.detach()
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(b))
+
+    def forward(self, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """
+        :param states: shape (..., state_dim)
+        :param actions: shape (..., action_dim)
+        :return: Q-values of every critic, shape (n_critics, ...)
+        """
+        lead = states.shape[:-1]
+        x = th.cat([self.normalizer(states), actions.expand(*lead, actions.shape[-1])], dim=-1).reshape(
+            1, -1, states.shape[-1] + actions.shape[-1]
+        )
+        x = x.expand(self.n_critics, -1, -1)
+        n_layers = len(self.weights)
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            x = th.baddbmm(b, x, w)
+            if i < n_layers - 1:
+                x = th.relu(x)
+        return x.reshape(self.n_critics, *lead)
+
+    def min_q(self, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """Clipped double-Q estimate min_i Q_i(s, a), shape (...)."""
+        return self(states, actions).min(dim=0).values
+
+
+class BeliefActor(nn.Module):
+    """
+    π_ρ(a | top-M particles, belief mean): a tanh-squashed Gaussian over the scaled action (paper section 4.2).
+
+    :param normalizer: the state normaliser
+    :param top_m: number of particles M in the input
+    :param action_dim: size of the action
+    :param net_arch: hidden widths
+    """
+
+    def __init__(self, normalizer: StateNormalizer, top_m: int, action_dim: int, net_arch: list[int]) -> None:
+        super().__init__()
+        self.normalizer = normalizer
+        self.action_dim = action_dim
+        self.net = mlp(normalizer.center.shape[0] * (top_m + 1), net_arch, 2 * action_dim)
+
+    def distribution(self, top_states: th.Tensor, mean_state: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :param top_states: the top-M particles, shape (..., M, state_dim)
+        :param mean_state: the belief mean, shape (..., state_dim)
+        :return: mean and log-std of the Gaussian before the tanh, each (..., action_dim)
+        """
+        x = th.cat([self.normalizer(mean_state).unsqueeze(-2), self.normalizer(top_states)], dim=-2).flatten(-2)
+        mean, log_std = self.net(x).split(self.action_dim, dim=-1)
+        return mean, th.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
+
+    def sample(
+        self, top_states: th.Tensor, mean_state: th.Tensor, generator: th.Generator | None = None
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Reparameterised sample a = tanh(μ + σ ε) and its log-probability (with the tanh correction).
+
+        :return: actions (..., action_dim) in [-1, 1] and log π(a | ·), shape (...)
+        """
+        mean, log_std = self.distribution(top_states, mean_state)
+        noise = th.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
+        pre_tanh = mean + th.exp(log_std) * noise
+        action = th.tanh(pre_tanh)
+        # log N(u; μ, σ) − log(1 − tanh(u)²), the latter written stably as 2 (log 2 − u − softplus(−2u))
+        log_prob = -0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
+        log_prob = log_prob - 2.0 * (math.log(2.0) - pre_tanh - nn.functional.softplus(-2.0 * pre_tanh))
+        return action, log_prob.sum(-1)
+
+    def mode(self, top_states: th.Tensor, mean_state: th.Tensor) -> th.Tensor:
+        """The deterministic action tanh(μ)."""
+        return th.tanh(self.distribution(top_states, mean_state)[0])

@@ -1,0 +1,246 @@
+"""
+The differentiable particle filter of DualSMC (paper Algorithm 1, the filtering lines; section 4.1).
+
+The filter is independent of SB3 and of how its networks are trained. It holds, per environment, K weighted
+particles in log-weight space and the LSTM state of the observation model, and offers the three moves of
+Algorithm 1, each batched over environments:
+
+- :meth:`ParticleFilter.update`: weight by the observation model (line 4), belief mean (line 5) and top-M (line 6);
+- :meth:`ParticleFilter.resample`: on schedule, K' particles drawn by weight plus K − K' proposed (lines 9-11);
+- :meth:`ParticleFilter.predict`: every particle advances through the transition model (line 13).
+
+Shapes: E environments, K particles, D state dimensions, M top particles.
+"""
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+
+from sb3_dualsmc.common import resampling as rs
+from sb3_dualsmc.common.networks import ObservationModel, Proposer
+
+Hidden = tuple[th.Tensor, th.Tensor]
+
+
+@dataclass
+class Belief:
+    """
+    The filter's state for E environments.
+
+    :param particles: particle states, shape (E, K, D)
+    :param log_weights: normalised log-weights, shape (E, K)
+    :param hidden: the observation model's LSTM state (h, c), each (E, layers, hidden), batch first
+    :param steps: filter steps taken since the episode started, shape (E,), int64 (drives the resampling schedule)
+    """
+
+    particles: th.Tensor
+    log_weights: th.Tensor
+    hidden: Hidden
+    steps: th.Tensor
+
+    @property
+    def n_envs(self) -> int:
+        return self.particles.shape[0]
+
+    def to_numpy(self) -> tuple[np.ndarray, ...]:
+        """The belief as a tuple of numpy arrays (the ``state`` that :meth:`DualSMC.predict` hands back)."""
+        return tuple(t.detach().cpu().numpy() for t in (self.particles, self.log_weights, *self.hidden, self.steps))
+
+    @classmethod
+    def from_numpy(cls, arrays: Sequence[np.ndarray], device: th.device | str = "cpu") -> "Belief":
+        """Inverse of :meth:`to_numpy`."""
+        particles, log_weights, h, c, steps = (th.as_tensor(np.asarray(a), device=device) for a in arrays)
+        return cls(particles.float(), log_weights.float(), (h.float(), c.float()), steps.long())
+
+
+@dataclass
+class BeliefSummary:
+    """
+    What the planner and the replay buffer need of the belief at time t, after the weight update.
+
+    :param particles: the weighted particles before resampling, (E, K, D)
+    :param log_weights: their normalised log-weights, (E, K)
+    :param mean: the belief mean Σ_k w_k s_k, (E, D)
+    :param top_states: the M highest-weight particles, (E, M, D)
+    :param top_weights: their normalised filter weights (not renormalised over M), (E, M)
+    :param hidden_in: the LSTM state fed into Z with o_t (before it), each (E, layers, hidden)
+    :param ess: effective sample size of the weights, (E,)
+    :param degenerate: rows whose weights were all −inf or NaN and fell back to uniform, (E,) bool
+    """
+
+    particles: th.Tensor
+    log_weights: th.Tensor
+    mean: th.Tensor
+    top_states: th.Tensor
+    top_weights: th.Tensor
+    hidden_in: Hidden
+    ess: th.Tensor
+    degenerate: th.Tensor
+
+
+class PriorSampler:
+    """
+    Draws initial particles: uniform over one of several boxes, each chosen with equal probability.
+
+    Environments describe their start distribution with an ``initial_state_space`` attribute (a ``Box`` or a tuple of
+    ``Box``); without one, the prior is uniform over the state space (whose bounds must then be finite).
+
+    :param boxes: the boxes of the mixture
+    """
+
+    def __init__(self, boxes: spaces.Box | Sequence[spaces.Box]) -> None:
+        boxes = [boxes] if isinstance(boxes, spaces.Box) else list(boxes)
+        if not boxes:
+            raise ValueError("The prior needs at least one Box")
+        for box in boxes:
+            if not isinstance(box, spaces.Box) or not (np.all(np.isfinite(box.low)) and np.all(np.isfinite(box.high))):
+                raise ValueError(
+                    f"Initial particles are drawn uniformly from a box, so its bounds must be finite; got {box}. "
+                    "Give the environment an `initial_state_space` attribute with finite bounds."
+                )
+        self.low = th.as_tensor(np.stack([b.low for b in boxes]), dtype=th.float32)
+        self.high = th.as_tensor(np.stack([b.high for b in boxes]), dtype=th.float32)
+
+    def sample(self, n_envs: int, n_particles: int, device: th.device, generator: th.Generator | None = None) -> th.Tensor:
+        """Particles of shape (n_envs, n_particles, D)."""
+        low, high = self.low.to(device), self.high.to(device)
+        which = th.randint(low.shape[0], (n_envs, n_particles), device=device, generator=generator)
+        u = th.rand(n_envs, n_particles, low.shape[1], device=device, generator=generator)
+        return low[which] + u * (high[which] - low[which])
+
+
+class ParticleFilter:
+    """
+    The SIR particle filter with a learned proposer (paper section 4.1, Algorithm 1).
+
+    :param observation_model: Z_θ, scoring particles against observations
+    :param proposer: P_φ, proposing particles from an observation
+    :param transition: s' ~ T_ψ(s, a): a function (particles (E, K, D), actions (E, 1, A), generator) -> (E, K, D)
+    :param prior: the sampler of initial particles
+    :param n_particles: K
+    :param resample_every: resample when ``steps % resample_every == 0`` (step 0 included, so that the proposer
+        contributes from the first observation on)
+    :param proposer_fraction: (K − K') / K, the share of particles proposed at each resampling
+    :param top_m: M, the number of highest-weight particles handed to the planner
+    :param resampling: the scheme that draws the K' kept particles (see :mod:`sb3_dualsmc.common.resampling`)
+    """
+
+    def __init__(
+        self,
+        observation_model: ObservationModel,
+        proposer: Proposer | None,
+        transition: Callable[[th.Tensor, th.Tensor, th.Generator | None], th.Tensor],
+        prior: PriorSampler,
+        n_particles: int = 100,
+        resample_every: int = 8,
+        proposer_fraction: float = 0.3,
+        top_m: int = 3,
+        resampling: str = "multinomial",
+    ) -> None:
+        if n_particles < 1:
+            raise ValueError(f"n_particles (K) must be >= 1, got {n_particles}")
+        if resample_every < 1:
+            raise ValueError(f"resample_every must be >= 1, got {resample_every}")
+        if not 0.0 <= proposer_fraction <= 1.0:
+            raise ValueError(f"proposer_fraction must lie in [0, 1] (K' = K * (1 - fraction) <= K), got {proposer_fraction}")
+        if not 1 <= top_m <= n_particles:
+            raise ValueError(f"top_m (M) must lie in [1, n_particles={n_particles}], got {top_m}")
+        if resampling not in rs.SCHEMES:
+            raise ValueError(f"Unknown resampling scheme {resampling!r}, choose one of {sorted(rs.SCHEMES)}")
+        self.observation_model = observation_model
+        self.proposer = proposer
+        self.transition = transition
+        self.prior = prior
+        self.n_particles = n_particles
+        self.resample_every = resample_every
+        self.n_proposed = round(proposer_fraction * n_particles) if proposer is not None else 0
+        self.top_m = top_m
+        self.resample_scheme = rs.SCHEMES[resampling]
+
+    # --- beliefs ---------------------------------------------------------------------------------------------
+    def initial_belief(self, n_envs: int, device: th.device, generator: th.Generator | None = None) -> Belief:
+        """Algorithm 1, line 1: K particles from the prior, uniform weights, zero LSTM state."""
+        particles = self.prior.sample(n_envs, self.n_particles, device, generator)
+        log_weights = th.full((n_envs, self.n_particles), -float(np.log(self.n_particles)), device=device)
+        hidden = self.observation_model.initial_hidden(n_envs, device)
+        return Belief(particles, log_weights, hidden, th.zeros(n_envs, dtype=th.long, device=device))
+
+    def reset(self, belief: Belief, mask: th.Tensor, generator: th.Generator | None = None) -> Belief:
+        """Restart the belief of the environments where ``mask`` (E,) is True (their episode started)."""
+        if not bool(mask.any()):
+            return belief
+        fresh = self.initial_belief(belief.n_envs, belief.particles.device, generator)
+        m = mask.view(-1, 1, 1)
+        return Belief(
+            th.where(m, fresh.particles, belief.particles),
+            th.where(mask.view(-1, 1), fresh.log_weights, belief.log_weights),
+            (th.where(m, fresh.hidden[0], belief.hidden[0]), th.where(m, fresh.hidden[1], belief.hidden[1])),
+            th.where(mask, fresh.steps, belief.steps),
+        )
+
+    # --- Algorithm 1 -----------------------------------------------------------------------------------------
+    def update(self, belief: Belief, obs: th.Tensor) -> tuple[Belief, BeliefSummary]:
+        """
+        Weight the particles by the new observation: log w_k += log Z_θ(o_t, s_k) (Algorithm 1, line 4), then the
+        belief mean (line 5) and the top-M particles (line 6).
+
+        :param belief: the belief whose particles were predicted to time t
+        :param obs: o_t, shape (E, obs_dim)
+        """
+        features, hidden = self.observation_model.encode(obs, belief.hidden)
+        log_z = th.nn.functional.logsigmoid(self.observation_model.logits(features, belief.particles))
+        log_weights, degenerate = rs.normalize_log_weights(belief.log_weights + log_z)
+        weights = log_weights.exp()
+        mean = (weights.unsqueeze(-1) * belief.particles).sum(1)
+        top_weights, top_idx = weights.topk(self.top_m, dim=-1)
+        top_states = belief.particles.gather(1, top_idx.unsqueeze(-1).expand(-1, -1, belief.particles.shape[-1]))
+        summary = BeliefSummary(
+            particles=belief.particles,
+            log_weights=log_weights,
+            mean=mean,
+            top_states=top_states,
+            top_weights=top_weights,
+            hidden_in=belief.hidden,
+            ess=rs.effective_sample_size(log_weights),
+            degenerate=degenerate,
+        )
+        return replace(belief, log_weights=log_weights, hidden=hidden), summary
+
+    def resample(self, belief: Belief, obs: th.Tensor, generator: th.Generator | None = None) -> Belief:
+        """
+        Algorithm 1, lines 9-11, for the environments whose schedule is due: K' particles drawn by weight and K − K'
+        proposed by P_φ(o_t, ε); all weights uniform afterwards.
+
+        :param belief: the weighted belief at time t
+        :param obs: o_t, shape (E, obs_dim), for the proposer
+        """
+        due = belief.steps % self.resample_every == 0
+        if not bool(due.any()):
+            return belief
+        n_kept = self.n_particles - self.n_proposed
+        parts = []
+        if n_kept > 0:
+            ancestors = self.resample_scheme(belief.log_weights.exp(), n_kept, generator)
+            parts.append(belief.particles.gather(1, ancestors.unsqueeze(-1).expand(-1, -1, belief.particles.shape[-1])))
+        if self.n_proposed > 0:
+            assert self.proposer is not None
+            parts.append(self.proposer(obs, self.n_proposed, generator))
+        particles = th.cat(parts, dim=1) if len(parts) > 1 else parts[0]
+        uniform = th.full_like(belief.log_weights, -float(np.log(self.n_particles)))
+        return replace(
+            belief,
+            particles=th.where(due.view(-1, 1, 1), particles, belief.particles),
+            log_weights=th.where(due.view(-1, 1), uniform, belief.log_weights),
+        )
+
+    def predict(self, belief: Belief, actions: th.Tensor, generator: th.Generator | None = None) -> Belief:
+        """
+        Algorithm 1, line 13: s_{t+1}^k ~ T_ψ(s_t^k, a_t) for every particle.
+
+        :param actions: a_t (scaled to [-1, 1]), shape (E, A)
+        """
+        particles = self.transition(belief.particles, actions.unsqueeze(1), generator)
+        return replace(belief, particles=particles, steps=belief.steps + 1)

@@ -1,0 +1,143 @@
+"""
+The DualSMC planner: sequential Monte Carlo planning on the filter's belief (paper Algorithm 2, eq. 3).
+
+The planner knows nothing of the filter's training. It receives, per environment, the belief mean and the top-M
+particles with their weights, and three functions: the policy π, the model T (next state and reward) and the critic
+Q. It runs N trajectories × M particles × H steps for all E environments in one batch of shape (E, N, M, ·).
+"""
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch as th
+
+from sb3_dualsmc.common import resampling as rs
+
+PolicyFn = Callable[[th.Tensor, th.Tensor, th.Generator | None], tuple[th.Tensor, th.Tensor]]
+"""(top states (B, M, D), belief mean (B, D), generator) -> (actions (B, A), log π (B,))"""
+ModelFn = Callable[[th.Tensor, th.Tensor, th.Generator | None], tuple[th.Tensor, th.Tensor]]
+"""(states (B, M, D), actions (B, 1, A), generator) -> (next states (B, M, D), rewards (B, M))"""
+ValueFn = Callable[[th.Tensor, th.Tensor], th.Tensor]
+"""(states (B, M, D), actions (B, 1, A)) -> Q (B, M)"""
+
+
+@dataclass
+class PlanResult:
+    """
+    :param actions: the executed first actions, (E, A)
+    :param first_actions: every surviving trajectory's first action, (E, N, A)
+    :param log_weights: the final normalised planning log-weights, (E, N)
+    :param trajectories: the surviving trajectories' particle states, (E, N, H + 1, M, D), when recorded
+    :param chosen: index of the executed trajectory, (E,)
+    """
+
+    actions: th.Tensor
+    first_actions: th.Tensor
+    log_weights: th.Tensor
+    trajectories: th.Tensor | None
+    chosen: th.Tensor
+
+
+class SMCPlanner:
+    """
+    DualSMC-P (Algorithm 2).
+
+    Every trajectory n starts from the same top-M particles and belief mean. At each planning step i,
+    a_i^n ~ π(top-M_i^n, mean_i^n) (line 5); every particle advances through T (line 6); the mean is recomputed with
+    the fixed initial weights w̃ (line 7); and the trajectory's log-weight grows by Σ_m w̃_m A^{m,n} (line 8) with the
+    advantage of eq. 3, A = Q(ŝ_i, a_i) − Q(ŝ_{i−1}, a_{i−1}) + r_{i−1} − log π(a_i | ·) (previous Q and r are 0 at
+    i = t). Every ``resample_every`` steps the trajectories are resampled by weight, reindexing every per-trajectory
+    array (states, mean, first action, previous Q and reward), and their weights reset (lines 10-12). At the end one
+    trajectory is drawn by its weight and its first action executed (line 15; after a resampling the weights are
+    uniform, as in the paper).
+
+    :param n_trajectories: N
+    :param horizon: H, the number of planning steps
+    :param resample_every: resample the trajectories after every ``resample_every``-th planning step
+    :param resampling: the resampling scheme's name (see :mod:`sb3_dualsmc.common.resampling`)
+    """
+
+    def __init__(self, n_trajectories: int = 30, horizon: int = 10, resample_every: int = 3, resampling: str = "multinomial"):
+        if n_trajectories < 1:
+            raise ValueError(f"n_trajectories (N) must be >= 1, got {n_trajectories}")
+        if horizon < 1:
+            raise ValueError(f"planning_horizon (H) must be >= 1, got {horizon}")
+        if resample_every < 1:
+            raise ValueError(f"planner_resample_every must be >= 1, got {resample_every}")
+        if resampling not in rs.SCHEMES:
+            raise ValueError(f"Unknown resampling scheme {resampling!r}, choose one of {sorted(rs.SCHEMES)}")
+        self.n_trajectories = n_trajectories
+        self.horizon = horizon
+        self.resample_every = resample_every
+        self.resample_scheme = rs.SCHEMES[resampling]
+
+    def plan(
+        self,
+        mean: th.Tensor,
+        top_states: th.Tensor,
+        top_weights: th.Tensor,
+        policy: PolicyFn,
+        model: ModelFn,
+        value: ValueFn,
+        deterministic: bool = False,
+        generator: th.Generator | None = None,
+        record_trajectories: bool = False,
+    ) -> PlanResult:
+        """
+        :param mean: the belief mean, (E, D)
+        :param top_states: the top-M particles, (E, M, D)
+        :param top_weights: their filter weights, (E, M) (normalised here, line 1)
+        :param policy: π
+        :param model: T (next states and rewards)
+        :param value: Q
+        :param deterministic: execute the highest-weight trajectory instead of drawing one
+        :param generator: source of all randomness (the global RNG when None)
+        :param record_trajectories: keep every planning step's particle states (for plots); off when acting
+        """
+        n_envs, top_m, state_dim = top_states.shape
+        n = self.n_trajectories
+        flat = n_envs * n
+        w_tilde = top_weights / top_weights.sum(-1, keepdim=True).clamp_min(1e-30)  # line 1
+        w_tilde = w_tilde.unsqueeze(1)  # (E, 1, M)
+        states = top_states.unsqueeze(1).expand(n_envs, n, top_m, state_dim)  # line 2
+        belief_mean = mean.unsqueeze(1).expand(n_envs, n, state_dim)
+        log_w = th.zeros(n_envs, n, device=mean.device)
+        prev_q = th.zeros(n_envs, n, top_m, device=mean.device)
+        prev_r = th.zeros_like(prev_q)
+        path = [states] if record_trajectories else []
+        first_action = None
+        env_index = th.arange(n_envs, device=mean.device).unsqueeze(-1)
+        for i in range(self.horizon):
+            s_flat = states.reshape(flat, top_m, state_dim)
+            action, log_pi = policy(s_flat, belief_mean.reshape(flat, state_dim), generator)  # line 5
+            a_flat = action.unsqueeze(1)
+            q = value(s_flat, a_flat).view(n_envs, n, top_m)
+            next_states, reward = model(s_flat, a_flat, generator)  # line 6
+            advantage = q - prev_q + prev_r - log_pi.view(n_envs, n, 1)  # eq. 3
+            log_w = log_w + (w_tilde * advantage).sum(-1)  # line 8
+            states = next_states.view(n_envs, n, top_m, state_dim)
+            belief_mean = (w_tilde.unsqueeze(-1) * states).sum(2)  # line 7
+            action = action.view(n_envs, n, -1)
+            if first_action is None:
+                first_action = action
+            prev_q, prev_r = q, reward.view(n_envs, n, top_m)
+            if record_trajectories:
+                path.append(states)
+            if (i + 1) % self.resample_every == 0:  # lines 10-12
+                ancestors = self.resample_scheme(th.softmax(log_w, dim=-1), n, generator)
+                states, belief_mean = states[env_index, ancestors], belief_mean[env_index, ancestors]
+                first_action, prev_q, prev_r = (
+                    first_action[env_index, ancestors],
+                    prev_q[env_index, ancestors],
+                    prev_r[env_index, ancestors],
+                )
+                path = [p[env_index, ancestors] for p in path]
+                log_w = th.zeros_like(log_w)
+        assert first_action is not None
+        log_w, _ = rs.normalize_log_weights(log_w)
+        if deterministic:
+            chosen = log_w.argmax(-1)
+        else:
+            chosen = th.multinomial(log_w.exp(), 1, generator=generator).squeeze(-1)  # line 15
+        actions = first_action[th.arange(n_envs, device=mean.device), chosen]
+        return PlanResult(actions, first_action, log_w, th.stack(path, dim=2) if path else None, chosen)

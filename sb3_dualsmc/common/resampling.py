@@ -1,0 +1,58 @@
+"""
+Resampling schemes for the filter's particles and the planner's trajectories.
+
+Every scheme shares one signature, on batches of weight vectors::
+
+    from sb3_dualsmc.common import resampling as rs
+    ancestors = rs.multinomial(weights, n, generator)
+
+``weights`` are normalised weights of shape (B, K) (each row sums to one), ``n`` is the number of draws per row, and
+the result holds ancestor indices of shape (B, n) into the K particles. Weights live on the log scale elsewhere;
+:func:`normalize_log_weights` turns log-weights into normalised log-weights, repairing degenerate rows.
+"""
+
+import math
+
+import torch as th
+
+
+def normalize_log_weights(log_weights: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """
+    Normalise log-weights per row (log-sum-exp with the maximum subtracted first).
+
+    NaN log-weights count as −inf. A row whose weights are all −inf (or NaN) is degenerate: it falls back to uniform
+    weights, so that the filter never crashes on it.
+
+    :param log_weights: unnormalised log-weights, shape (B, K)
+    :return: normalised log-weights (B, K), and a boolean mask (B,) of the rows that were repaired
+    """
+    log_weights = th.nan_to_num(log_weights, nan=-th.inf, posinf=th.finfo(log_weights.dtype).max)
+    total = th.logsumexp(log_weights, dim=-1, keepdim=True)
+    degenerate = ~th.isfinite(total.squeeze(-1))
+    normalized = log_weights - total
+    if bool(degenerate.any()):
+        uniform = th.full_like(log_weights, -math.log(log_weights.shape[-1]))
+        normalized = th.where(degenerate.unsqueeze(-1), uniform, normalized)
+    return normalized, degenerate
+
+
+def effective_sample_size(log_weights: th.Tensor) -> th.Tensor:
+    """ESS = 1 / Σ w², from normalised log-weights (B, K); shape (B,)."""
+    return th.exp(-th.logsumexp(2.0 * log_weights, dim=-1))
+
+
+def multinomial(weights: th.Tensor, n: int, generator: th.Generator | None = None) -> th.Tensor:
+    """Multinomial resampling: n independent draws per row, with replacement."""
+    return th.multinomial(weights, n, replacement=True, generator=generator)
+
+
+def systematic(weights: th.Tensor, n: int, generator: th.Generator | None = None) -> th.Tensor:
+    """Systematic resampling: one uniform offset per row, n evenly spaced points through the weights' CDF."""
+    offset = th.rand(weights.shape[0], 1, device=weights.device, dtype=weights.dtype, generator=generator)
+    points = (th.arange(n, device=weights.device, dtype=weights.dtype).unsqueeze(0) + offset) / n
+    cdf = th.cumsum(weights, dim=-1)
+    cdf[:, -1] = 1.0
+    return th.searchsorted(cdf, points).clamp_(max=weights.shape[-1] - 1)
+
+
+SCHEMES = {"multinomial": multinomial, "systematic": systematic}

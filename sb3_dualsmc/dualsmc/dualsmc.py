@@ -1,0 +1,608 @@
+"""DualSMC: the algorithm class that wires the particle filter, the planner and the networks to SB3."""
+
+from dataclasses import fields, is_dataclass
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update
+from torch.nn import functional as F
+
+from sb3_dualsmc.common.buffers import BeliefReplayBuffer
+from sb3_dualsmc.common.particle_filter import Belief, BeliefSummary, ParticleFilter, PriorSampler
+from sb3_dualsmc.common.planner import PlanResult, SMCPlanner
+from sb3_dualsmc.dualsmc.policies import DualSMCPolicy, MlpPolicy
+
+SelfDualSMC = TypeVar("SelfDualSMC", bound="DualSMC")
+
+#: Seed of the private generator that makes ``predict(..., deterministic=True)`` a function of (obs, state).
+DETERMINISTIC_SEED = 0
+
+
+def _where(mask: th.Tensor, a: Any, b: Any) -> Any:
+    """Row-wise select between two beliefs (or summaries, or tensors): ``a`` where ``mask`` (E,) is True."""
+    if isinstance(a, th.Tensor):
+        return th.where(mask.view(-1, *([1] * (a.dim() - 1))), a, b)
+    if isinstance(a, tuple):
+        return tuple(_where(mask, x, y) for x, y in zip(a, b, strict=True))
+    assert is_dataclass(a)
+    return type(a)(**{f.name: _where(mask, getattr(a, f.name), getattr(b, f.name)) for f in fields(a)})
+
+
+class DualSMC(OffPolicyAlgorithm):
+    """
+    DualSMC: an adversarially trained particle filter and an SMC planner on its belief, for continuous POMDPs.
+
+    Paper: "DualSMC: Tunneling Differentiable Filtering and Planning under Continuous POMDPs", Wang et al., IJCAI 2020,
+    https://www.ijcai.org/proceedings/2020/579
+
+    Each environment step (Algorithm 1): the particles are weighted by the observation model, the planner
+    (Algorithm 2) picks an action from the belief mean and the top-M particles, then the particles are resampled
+    (K' by weight, K − K' proposed) on schedule and advanced by the transition model. Each gradient step trains the
+    transition model on (s, a, s', r), the observation model and the proposer adversarially (eq. 2), a SAC-style twin
+    critic on the true state, and the policy on the belief.
+
+    The environment must put the true state in ``info["state"]`` (after ``reset`` and every ``step``) and expose its
+    state space as a ``state_space`` attribute (a ``Box``). Initial particles are drawn from the environment's
+    ``initial_state_space`` (a ``Box`` or a tuple of ``Box``, uniform over one chosen with equal probability) when it
+    has one, otherwise uniformly over the state space.
+
+    :param policy: the policy (``"MlpPolicy"``)
+    :param env: the environment (or its Gymnasium id)
+    :param learning_rate: Adam learning rate of every network (a constant or a schedule)
+    :param buffer_size: replay capacity (transitions)
+    :param learning_starts: environment steps of uniformly random actions before learning starts
+    :param batch_size: minibatch size of each gradient step
+    :param tau: Polyak coefficient of the target critic
+    :param gamma: discount factor
+    :param train_freq: update the model every ``train_freq`` steps (an int or a (frequency, unit) tuple)
+    :param gradient_steps: gradient steps after each rollout (-1: as many as environment steps collected)
+    :param n_particles: K, particles per environment
+    :param resample_every: resample the particles every ``resample_every`` filter steps (the first included)
+    :param proposer_fraction: (K − K') / K, the share of the particles that the proposer replaces at a resampling
+    :param top_m: M, the number of highest-weight particles the planner and the policy see
+    :param n_trajectories: N, planning trajectories
+    :param planning_horizon: H, planning steps per trajectory
+    :param planner_resample_every: resample the planning trajectories every ``planner_resample_every`` planning steps
+    :param resampling: the resampling scheme of the filter and the planner (``"multinomial"`` or ``"systematic"``)
+    :param ent_coef: entropy coefficient α: ``"auto"`` (learned, starting at 1.0), ``"auto_X"`` (learned from X),
+        or a float (fixed)
+    :param target_entropy: target entropy of the learned α (``"auto"``: −|A|)
+    :param state_space: the true state's space; read from the environment's ``state_space`` attribute when None
+    :param initial_state_space: the prior of the initial particles; read from the environment's
+        ``initial_state_space`` attribute when None, falling back to ``state_space``
+    :param replay_buffer_kwargs: extra arguments of the replay buffer
+    :param stats_window_size: window of the rollout statistics (episodes)
+    :param tensorboard_log: tensorboard log folder (None: no tensorboard)
+    :param policy_kwargs: arguments of the policy (network sizes: see :class:`DualSMCPolicy`)
+    :param verbose: 0 silent, 1 info, 2 debug
+    :param seed: random seed (torch, numpy, the environments)
+    :param device: ``"auto"``, ``"cpu"`` or ``"cuda"``
+    :param _init_setup_model: build the networks now (False when loading)
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy: DualSMCPolicy
+    replay_buffer: BeliefReplayBuffer
+
+    def __init__(
+        self,
+        policy: str | type[DualSMCPolicy] = "MlpPolicy",
+        env: GymEnv | str | None = None,
+        learning_rate: float | Schedule = 1e-3,
+        buffer_size: int = 100_000,
+        learning_starts: int = 100,
+        batch_size: int = 64,
+        tau: float = 0.005,
+        gamma: float = 0.95,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        n_particles: int = 100,
+        resample_every: int = 8,
+        proposer_fraction: float = 0.3,
+        top_m: int = 3,
+        n_trajectories: int = 30,
+        planning_horizon: int = 10,
+        planner_resample_every: int = 3,
+        resampling: str = "multinomial",
+        ent_coef: str | float = "auto",
+        target_entropy: str | float = "auto",
+        state_space: spaces.Box | None = None,
+        initial_state_space: spaces.Box | tuple[spaces.Box, ...] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise=None,
+            replay_buffer_class=BeliefReplayBuffer,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=False,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=True,
+            seed=seed,
+            use_sde=False,
+            sde_support=False,
+            supported_action_spaces=None,  # checked below with a clearer message
+        )
+        self.n_particles = n_particles
+        self.resample_every = resample_every
+        self.proposer_fraction = proposer_fraction
+        self.top_m = top_m
+        self.n_trajectories = n_trajectories
+        self.planning_horizon = planning_horizon
+        self.planner_resample_every = planner_resample_every
+        self.resampling = resampling
+        self.ent_coef = ent_coef
+        self.target_entropy = target_entropy
+        self.state_space = state_space
+        self.initial_state_space = initial_state_space
+        self.n_degenerate_weights = 0
+        self._belief: Belief | None = None
+        self._summary: BeliefSummary | None = None
+        self._last_states: np.ndarray | None = None
+        if self.env is not None:
+            self._read_env_spaces()
+        if _init_setup_model:
+            self._setup_model()
+
+    # --- set-up ----------------------------------------------------------------------------------------------
+    def _read_env_spaces(self) -> None:
+        assert self.env is not None
+        if not isinstance(self.action_space, spaces.Box):
+            raise ValueError(f"DualSMC needs a continuous (Box) action space, got {self.action_space}")
+        if self.state_space is None:
+            try:
+                self.state_space = self.env.get_attr("state_space")[0]
+            except AttributeError as error:
+                raise ValueError(
+                    "DualSMC needs the true state's space: give the environment a `state_space` attribute (a Box) "
+                    "or pass `state_space=` to DualSMC"
+                ) from error
+        if self.initial_state_space is None:
+            try:
+                self.initial_state_space = self.env.get_attr("initial_state_space")[0]
+            except AttributeError:
+                self.initial_state_space = None
+
+    def _validate_hyperparameters(self) -> None:
+        if not isinstance(self.state_space, spaces.Box) or len(self.state_space.shape) != 1:
+            raise ValueError(f"The state space must be a flat gymnasium.spaces.Box, got {self.state_space!r}")
+        if not isinstance(self.action_space, spaces.Box):
+            raise ValueError(f"DualSMC needs a continuous (Box) action space, got {self.action_space}")
+        for name in ("n_particles", "resample_every", "top_m", "n_trajectories", "planning_horizon", "planner_resample_every"):
+            value = getattr(self, name)
+            if not isinstance(value, int | np.integer) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if self.top_m > self.n_particles:
+            raise ValueError(f"top_m (M={self.top_m}) cannot exceed n_particles (K={self.n_particles})")
+        if not 0.0 <= float(self.proposer_fraction) <= 1.0:
+            raise ValueError(
+                f"proposer_fraction must lie in [0, 1] (K' = K·(1 − fraction) resampled particles, 0 <= K' <= K), "
+                f"got {self.proposer_fraction}"
+            )
+
+    def _setup_model(self) -> None:
+        self._validate_hyperparameters()
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        policy_kwargs = {"state_space": self.state_space, "top_m": self.top_m, **self.policy_kwargs}
+        self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **policy_kwargs)
+        self.policy = self.policy.to(self.device)
+        model = self.policy.observation_model
+        if self.replay_buffer is None:
+            self.replay_buffer = BeliefReplayBuffer(
+                self.buffer_size,
+                self.observation_space,
+                self.action_space,
+                device=self.device,
+                n_envs=self.n_envs,
+                state_dim=self.state_space.shape[0],
+                n_particles=self.n_particles,
+                top_m=self.top_m,
+                lstm_shape=(model.lstm_layers, model.lstm_hidden_size),
+                **self.replay_buffer_kwargs,
+            )
+        self._convert_train_freq()
+        self.particle_filter = ParticleFilter(
+            observation_model=model,
+            proposer=self.policy.proposer,
+            transition=lambda s, a, g: self.policy.transition_model.sample(s, a, g)[0],
+            prior=PriorSampler(self.initial_state_space if self.initial_state_space is not None else self.state_space),
+            n_particles=self.n_particles,
+            resample_every=self.resample_every,
+            proposer_fraction=self.proposer_fraction,
+            top_m=self.top_m,
+            resampling=self.resampling,
+        )
+        self.planner = SMCPlanner(self.n_trajectories, self.planning_horizon, self.planner_resample_every, self.resampling)
+        self._setup_entropy()
+
+    def _setup_entropy(self) -> None:
+        action_dim = int(np.prod(self.action_space.shape))
+        self.target_entropy_value = -float(action_dim) if self.target_entropy == "auto" else float(self.target_entropy)
+        self.log_ent_coef: th.Tensor | None = None
+        self.ent_coef_optimizer: th.optim.Optimizer | None = None
+        if isinstance(self.ent_coef, str) and self.ent_coef.startswith("auto"):
+            init = float(self.ent_coef.split("_")[1]) if "_" in self.ent_coef else 1.0
+            if init <= 0:
+                raise ValueError(f"The initial entropy coefficient must be > 0, got {init}")
+            self.log_ent_coef = th.log(th.ones(1, device=self.device) * init).requires_grad_(True)
+            self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1))
+        else:
+            self.ent_coef_tensor = th.tensor(float(self.ent_coef), device=self.device)
+
+    # --- the networks as the filter and the planner see them ---------------------------------------------------
+    def _policy_fn(
+        self, top_states: th.Tensor, mean: th.Tensor, generator: th.Generator | None
+    ) -> tuple[th.Tensor, th.Tensor]:
+        return self.policy.actor.sample(top_states, mean, generator)
+
+    def _model_fn(self, states: th.Tensor, actions: th.Tensor, generator: th.Generator | None) -> tuple[th.Tensor, th.Tensor]:
+        next_states, reward = self.policy.transition_model.sample(states, actions, generator, with_reward=True)
+        assert reward is not None
+        return next_states, reward
+
+    def _value_fn(self, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        return self.policy.critic.min_q(states, actions)
+
+    def _plan(self, summary: BeliefSummary, deterministic: bool, generator: th.Generator | None = None) -> PlanResult:
+        return self.planner.plan(
+            summary.mean,
+            summary.top_states,
+            summary.top_weights,
+            self._policy_fn,
+            self._model_fn,
+            self._value_fn,
+            deterministic=deterministic,
+            generator=generator,
+        )
+
+    def _count_degenerate(self, summary: BeliefSummary) -> None:
+        n = int(summary.degenerate.sum())
+        if n:
+            self.n_degenerate_weights += n
+            if self.verbose >= 2:
+                print(f"DualSMC: {n} degenerate particle weight vector(s) reset to uniform")
+
+    # --- acting during learn ---------------------------------------------------------------------------------
+    def _true_states(self, infos: list[dict[str, Any]], where: str) -> np.ndarray:
+        states = []
+        for i, info in enumerate(infos):
+            if "state" not in info:
+                raise ValueError(
+                    f"DualSMC needs the true state in info['state'], but env {i}'s {where} info has only "
+                    f"keys {sorted(info)}. Wrap the environment so that reset() and step() report it."
+                )
+            states.append(np.asarray(info["state"], dtype=np.float32).reshape(self.state_space.shape))
+        return np.stack(states)
+
+    def _obs_tensor(self, obs: np.ndarray) -> th.Tensor:
+        return th.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device).reshape(len(obs), -1)
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, Any]:
+        will_reset = reset_num_timesteps or self._last_obs is None
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        if will_reset or self._belief is None:
+            assert self.env is not None and self._last_obs is not None
+            self._last_states = self._true_states(self.env.reset_infos, "reset")
+            with th.inference_mode():
+                belief = self.particle_filter.initial_belief(self.n_envs, self.device)
+                self._belief, self._summary = self.particle_filter.update(belief, self._obs_tensor(self._last_obs))
+        return result
+
+    def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        if self.num_timesteps < learning_starts:
+            scaled_action = self.policy.scale_action(np.array([self.action_space.sample() for _ in range(n_envs)]))
+        else:
+            assert self._summary is not None
+            self.policy.set_training_mode(False)
+            with th.inference_mode():
+                scaled_action = self._plan(self._summary, deterministic=False).actions.cpu().numpy()
+        if action_noise is not None:
+            scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
+        return self.policy.unscale_action(scaled_action), scaled_action
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray,  # type: ignore[override]
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        assert self._belief is not None and self._summary is not None and self._last_states is not None
+        assert self._last_obs is not None and isinstance(replay_buffer, BeliefReplayBuffer)
+        next_states = self._true_states(infos, "step")
+        next_obs = np.array(new_obs, dtype=np.float32, copy=True)
+        for i, done in enumerate(dones):
+            if done and infos[i].get("terminal_observation") is not None:
+                next_obs[i] = infos[i]["terminal_observation"]
+        filt, summary = self.particle_filter, self._summary
+        with th.inference_mode():
+            # Algorithm 1, lines 9-13: resample and propose with o_t, advance by the executed a_t ...
+            belief = filt.resample(self._belief, self._obs_tensor(self._last_obs))
+            belief = filt.predict(belief, th.as_tensor(buffer_action, dtype=th.float32, device=self.device))
+            # ... and line 4 of the next step: weight by o_{t+1}, which gives the next belief for the critic's target.
+            belief, next_summary = filt.update(belief, self._obs_tensor(next_obs))
+        self._count_degenerate(next_summary)
+        self.logger.record_mean("filter/ess", float(summary.ess.mean()))
+        self.logger.record_mean(
+            "filter/rmse", float(np.linalg.norm(summary.mean.cpu().numpy() - self._last_states, axis=-1).mean())
+        )
+        self.logger.record("filter/degenerate_weights", self.n_degenerate_weights)
+
+        def np_(t: th.Tensor) -> np.ndarray:
+            return t.cpu().numpy()
+
+        replay_buffer.stage(
+            states=self._last_states,
+            next_states=next_states,
+            particles=np_(summary.particles),
+            belief_mean=np_(summary.mean),
+            top_states=np_(summary.top_states),
+            top_weights=np_(summary.top_weights),
+            hidden_h=np_(summary.hidden_in[0]),
+            hidden_c=np_(summary.hidden_in[1]),
+            next_belief_mean=np_(next_summary.mean),
+            next_top_states=np_(next_summary.top_states),
+            next_top_weights=np_(next_summary.top_weights),
+        )
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+
+        self._last_states = next_states
+        if dones.any():
+            # SB3 has already reset the done envs: restart their belief on the new episode's first observation.
+            assert self.env is not None
+            done_mask = th.as_tensor(dones.astype(bool), device=self.device)
+            idx = np.flatnonzero(dones)
+            self._last_states[idx] = self._true_states([self.env.reset_infos[i] for i in idx], "reset")
+            with th.inference_mode():
+                fresh = filt.reset(belief, done_mask)
+                fresh, fresh_summary = filt.update(fresh, self._obs_tensor(new_obs))
+                belief, next_summary = _where(done_mask, fresh, belief), _where(done_mask, fresh_summary, next_summary)
+        self._belief, self._summary = belief, next_summary
+
+    # --- training ----------------------------------------------------------------------------------------------
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        policy = self.policy
+        policy.set_training_mode(True)
+        optimizers = [m.optimizer for m in policy.trained_modules()]
+        if self.ent_coef_optimizer is not None:
+            optimizers.append(self.ent_coef_optimizer)
+        self._update_learning_rate(optimizers)
+        z_model, proposer, t_model = policy.observation_model, policy.proposer, policy.transition_model
+        logs: dict[str, list[float]] = {}
+
+        for _ in range(gradient_steps):
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[arg-type]
+            rewards, dones = data.rewards.squeeze(-1), data.dones.squeeze(-1)
+            for opt in optimizers:
+                opt.zero_grad(set_to_none=True)
+
+            # Transition model T_ψ: Gaussian likelihood of s' − s, and its reward head (Algorithm 2, line 6).
+            transition_loss = -t_model.log_prob(data.states, data.actions, data.next_states).mean()
+            reward_loss = F.mse_loss(t_model.predict_reward(data.states, data.actions), rewards)
+            (transition_loss + reward_loss).backward()
+
+            # Observation model Z_θ against proposer P_φ (eq. 2): Z scores the true state high and both the filter's
+            # particles and the proposer's particles low, each paired with its own observation o_t; P fools Z.
+            features, _ = z_model.encode(data.observations, (data.hidden_h, data.hidden_c))
+            candidates = [data.states.unsqueeze(1), data.particles]
+            if proposer is not None:
+                proposals = proposer(data.observations, self.n_particles)
+                candidates.append(proposals)
+            logits = z_model.logits(features, th.cat(candidates, dim=1))
+            n_k = data.particles.shape[1]
+            real, fake_filter = logits[:, 0], logits[:, 1 : 1 + n_k]
+            z_loss = -(F.logsigmoid(real) + F.logsigmoid(-fake_filter).mean(-1))
+            if proposer is not None:
+                fake_proposed = logits[:, 1 + n_k :]
+                z_loss = z_loss - F.logsigmoid(-fake_proposed).mean(-1)
+                z_loss = z_loss.mean()
+                proposer_loss = -F.logsigmoid(fake_proposed).mean()  # non-saturating generator loss
+                z_loss.backward(inputs=list(z_model.parameters()), retain_graph=True)
+                proposer_loss.backward(inputs=list(proposer.parameters()))
+                logs.setdefault("proposer_loss", []).append(proposer_loss.item())
+            else:
+                z_loss = z_loss.mean()
+                z_loss.backward()
+
+            # Critic Q_ω on the true state (SAC; the policy's next action comes from the next belief).
+            ent_coef = self.log_ent_coef.detach().exp() if self.log_ent_coef is not None else self.ent_coef_tensor
+            with th.no_grad():
+                next_actions, next_log_pi = policy.actor.sample(data.next_top_states, data.next_belief_mean)
+                next_q = policy.critic_target.min_q(data.next_states, next_actions) - ent_coef * next_log_pi
+                target_q = rewards + (1.0 - dones) * self.gamma * next_q
+            current_q = policy.critic(data.states, data.actions)
+            critic_loss = 0.5 * ((current_q - target_q.unsqueeze(0)) ** 2).mean(-1).sum()
+            critic_loss.backward()
+
+            # Policy π_ρ on the belief, scored by the critic on the true state.
+            actions_pi, log_pi = policy.actor.sample(data.top_states, data.belief_mean)
+            actor_loss = (ent_coef * log_pi - policy.critic.min_q(data.states, actions_pi)).mean()
+            actor_loss.backward(inputs=list(policy.actor.parameters()))
+
+            if self.log_ent_coef is not None:
+                ent_coef_loss = -(self.log_ent_coef * (log_pi.detach() + self.target_entropy_value)).mean()
+                ent_coef_loss.backward()
+                logs.setdefault("ent_coef_loss", []).append(ent_coef_loss.item())
+
+            for opt in optimizers:
+                opt.step()
+            polyak_update(policy.critic.parameters(), policy.critic_target.parameters(), self.tau)
+
+            for name, value in (
+                ("transition_loss", transition_loss),
+                ("reward_loss", reward_loss),
+                ("observation_loss", z_loss),
+                ("critic_loss", critic_loss),
+                ("actor_loss", actor_loss),
+                ("ent_coef", ent_coef),
+            ):
+                logs.setdefault(name, []).append(float(value.detach()))
+
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for name, values in logs.items():
+            self.logger.record(f"train/{name}", float(np.mean(values)))
+
+    # --- acting as a user does -----------------------------------------------------------------------------------
+    def _check_observation(self, observation: Any) -> tuple[np.ndarray, bool]:
+        if isinstance(observation, dict) or not isinstance(observation, np.ndarray | list | tuple | th.Tensor):
+            raise TypeError(f"DualSMC.predict expects a numpy array observation, got {type(observation).__name__}")
+        obs = np.asarray(observation.cpu() if isinstance(observation, th.Tensor) else observation)
+        if not (np.issubdtype(obs.dtype, np.floating) or np.issubdtype(obs.dtype, np.integer)):
+            raise TypeError(f"Observation has dtype {obs.dtype}; expected a numeric array like {self.observation_space.dtype}")
+        shape = self.observation_space.shape
+        if obs.shape == shape:
+            vectorized = False
+            obs = obs[None]
+        elif obs.shape[1:] == shape and obs.ndim == len(shape) + 1:
+            vectorized = True
+        else:
+            raise ValueError(
+                f"Observation has shape {obs.shape}; expected {shape} or (n_envs, {', '.join(map(str, shape))}) "
+                f"for the observation space {self.observation_space}"
+            )
+        if not np.all(np.isfinite(obs)):
+            raise ValueError("Observation contains NaN or inf")
+        return obs.astype(np.float32), vectorized
+
+    def _belief_from_state(self, state: Any, n_envs: int) -> Belief:
+        model = self.policy.observation_model
+        d = self.state_space.shape[0]
+        expected = [
+            ("particles", (n_envs, self.n_particles, d)),
+            ("log_weights", (n_envs, self.n_particles)),
+            ("lstm_h", (n_envs, model.lstm_layers, model.lstm_hidden_size)),
+            ("lstm_c", (n_envs, model.lstm_layers, model.lstm_hidden_size)),
+            ("steps", (n_envs,)),
+        ]
+        if not isinstance(state, tuple | list) or len(state) != len(expected):
+            raise ValueError(
+                "state must be the belief tuple returned by DualSMC.predict "
+                f"({', '.join(name for name, _ in expected)}), got {type(state).__name__}"
+            )
+        for (name, shape), array in zip(expected, state, strict=True):
+            array = np.asarray(array)
+            if array.shape != shape:
+                raise ValueError(f"Belief state field {name!r} has shape {array.shape}, expected {shape}")
+            if name != "steps" and np.isnan(array).any():
+                raise ValueError(f"NaN in the belief state field {name!r}")
+        return Belief.from_numpy(state, device=self.device)
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+        """
+        Filter the observation into the belief and plan an action on it (one step of Algorithm 1).
+
+        :param observation: o_t, shape ``observation_space.shape`` or (n_envs, ...)
+        :param state: the belief returned by the previous call (None: start from the prior). The belief is a tuple
+            (particles (n, K, D), log-weights (n, K), LSTM h and c (n, layers, hidden), filter steps (n,)), already
+            advanced through the transition model with the returned action.
+        :param episode_start: (n,) booleans, True where a new episode starts (its belief restarts from the prior)
+        :param deterministic: make the action a function of (observation, state): the filter's and the planner's
+            noise come from a generator reset to a fixed seed, and the highest-weight trajectory is executed
+        :return: the action (unscaled to the action space) and the next belief state
+        """
+        obs, vectorized = self._check_observation(observation)
+        n_envs = obs.shape[0]
+        self.policy.set_training_mode(False)
+        with th.inference_mode():
+            generator = None
+            if deterministic:
+                generator = th.Generator(device=self.device).manual_seed(DETERMINISTIC_SEED)
+            if state is None:
+                belief = self.particle_filter.initial_belief(n_envs, self.device, generator)
+            else:
+                belief = self._belief_from_state(state, n_envs)
+                if episode_start is not None:
+                    mask = th.as_tensor(np.asarray(episode_start, dtype=bool).reshape(n_envs), device=self.device)
+                    belief = self.particle_filter.reset(belief, mask, generator)
+            obs_t = self._obs_tensor(obs)
+            belief, summary = self.particle_filter.update(belief, obs_t)
+            self._count_degenerate(summary)
+            plan = self._plan(summary, deterministic, generator)
+            belief = self.particle_filter.resample(belief, obs_t, generator)
+            belief = self.particle_filter.predict(belief, plan.actions, generator)
+        actions = np.clip(
+            self.policy.unscale_action(plan.actions.cpu().numpy()), self.action_space.low, self.action_space.high
+        )
+        if not vectorized:
+            actions = actions[0]
+        return actions, belief.to_numpy()
+
+    # --- saving ------------------------------------------------------------------------------------------------
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "particle_filter", "planner", "_belief", "_summary", "_last_states"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts = ["policy"]
+        state_dicts += [f"policy.{name}.optimizer" for name in self._module_names()]
+        tensors: list[str] = []
+        if self.ent_coef_optimizer is not None:
+            state_dicts.append("ent_coef_optimizer")
+            tensors.append("log_ent_coef")
+        return state_dicts, tensors
+
+    def _module_names(self) -> list[str]:
+        names = ["observation_model", "transition_model", "critic", "actor"]
+        if self.policy_kwargs.get("use_proposer", True):
+            names.insert(1, "proposer")
+        return names
+
+    def learn(
+        self: SelfDualSMC,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "DualSMC",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfDualSMC:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )

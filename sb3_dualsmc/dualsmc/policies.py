@@ -1,0 +1,172 @@
+"""The DualSMC policy: the five networks of the paper (Table "Network details") and their optimizers."""
+
+import copy
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+
+from sb3_dualsmc.common.networks import BeliefActor, ObservationModel, Proposer, StateNormalizer, TransitionModel, TwinCritic
+
+#: Hidden widths of every MLP, the paper's floor-positioning sizes (REFERENCE.md section 4).
+DEFAULT_NET_ARCH: dict[str, list[int]] = {
+    "observation_encoder": [256, 256],  # Z: o -> 256 -> 256 -> feature_dim (16)
+    "observation_head": [256, 256],  # Z: (LSTM feature, s) -> 256 -> 256 -> 1
+    "proposer_encoder": [256, 256],  # P: o -> 256 -> 256 -> 64
+    "proposer_head": [256, 256, 256],  # P: (feature, ε) -> 256 x 3 -> D
+    "transition": [256, 256, 256],  # T: (s, a) -> 256 x 3 -> (μ, log σ)
+    "reward": [256, 256],  # T's reward head: (s, a) -> 256 -> 256 -> r
+    "critic": [256, 256],  # Q: (s, a) -> 256 -> 256 -> 1, twin
+    "actor": [256, 256],  # π: (mean, top-M) -> 256 -> 256 -> (μ, log σ)
+}
+
+
+class DualSMCPolicy(BasePolicy):
+    """
+    Holds the networks of DualSMC: observation model Z (with its LSTM), proposer P, transition model T (with a
+    reward head), twin critic Q with a target copy, and the belief policy π. Acting (filtering and planning) is the
+    algorithm's job: use :meth:`sb3_dualsmc.DualSMC.predict`.
+
+    :param observation_space: the (flat ``Box``) observation space
+    :param action_space: the ``Box`` action space
+    :param lr_schedule: learning rate schedule (the initial value is used for every optimizer)
+    :param state_space: the true state's space (a ``Box``), taken from the environment
+    :param top_m: M, the number of particles in π's input
+    :param net_arch: hidden widths: one list for every network, or a dict overriding keys of ``DEFAULT_NET_ARCH``
+    :param observation_feature_dim: size of Z's observation feature (the LSTM's input)
+    :param lstm_hidden_size: width of Z's LSTM
+    :param lstm_layers: depth of Z's LSTM
+    :param proposer_feature_dim: size of P's observation feature
+    :param proposer_noise_dim: size of P's noise ε
+    :param use_proposer: build P (False for the "DualSMC w/o proposer" ablation)
+    :param n_critics: number of Q-networks
+    :param optimizer_class: the optimizer of every network
+    :param optimizer_kwargs: extra arguments of the optimizer
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        state_space: spaces.Box | None = None,
+        top_m: int = 3,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        observation_feature_dim: int = 16,
+        lstm_hidden_size: int = 128,
+        lstm_layers: int = 2,
+        proposer_feature_dim: int = 64,
+        proposer_noise_dim: int = 64,
+        use_proposer: bool = True,
+        n_critics: int = 2,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=True,
+            normalize_images=False,
+        )
+        if state_space is None:
+            raise ValueError("DualSMCPolicy needs the state space (a gymnasium.spaces.Box)")
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            raise ValueError(f"MlpPolicy needs a flat Box observation space, got {observation_space}")
+        self.state_space = state_space
+        self.top_m = top_m
+        self.net_arch = self._resolve_net_arch(net_arch)
+        self.observation_feature_dim = observation_feature_dim
+        self.lstm_hidden_size = lstm_hidden_size
+        self.lstm_layers = lstm_layers
+        self.proposer_feature_dim = proposer_feature_dim
+        self.proposer_noise_dim = proposer_noise_dim
+        self.use_proposer = use_proposer
+        self.n_critics = n_critics
+        self._build(lr_schedule)
+
+    @staticmethod
+    def _resolve_net_arch(net_arch: list[int] | dict[str, list[int]] | None) -> dict[str, list[int]]:
+        if net_arch is None:
+            return copy.deepcopy(DEFAULT_NET_ARCH)
+        if isinstance(net_arch, list | tuple):
+            return {key: list(net_arch) for key in DEFAULT_NET_ARCH}
+        unknown = set(net_arch) - set(DEFAULT_NET_ARCH)
+        if unknown:
+            raise ValueError(f"Unknown net_arch keys {sorted(unknown)}; valid keys: {sorted(DEFAULT_NET_ARCH)}")
+        return {**copy.deepcopy(DEFAULT_NET_ARCH), **{k: list(v) for k, v in net_arch.items()}}
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        obs_dim = int(np.prod(self.observation_space.shape))
+        action_dim = int(np.prod(self.action_space.shape))
+        arch = self.net_arch
+        self.normalizer = StateNormalizer(self.state_space)
+        self.observation_model = ObservationModel(
+            obs_dim,
+            self.normalizer,
+            arch["observation_encoder"],
+            self.observation_feature_dim,
+            self.lstm_hidden_size,
+            self.lstm_layers,
+            arch["observation_head"],
+        )
+        self.proposer = (
+            Proposer(
+                obs_dim,
+                self.normalizer,
+                arch["proposer_encoder"],
+                self.proposer_feature_dim,
+                self.proposer_noise_dim,
+                arch["proposer_head"],
+            )
+            if self.use_proposer
+            else None
+        )
+        self.transition_model = TransitionModel(self.normalizer, action_dim, arch["transition"], arch["reward"])
+        self.critic = TwinCritic(self.normalizer, action_dim, arch["critic"], self.n_critics)
+        self.critic_target = copy.deepcopy(self.critic)
+        self.critic_target.requires_grad_(False)
+        self.actor = BeliefActor(self.normalizer, self.top_m, action_dim, arch["actor"])
+        lr = lr_schedule(1)
+        for module in self.trained_modules():
+            module.optimizer = self.optimizer_class(module.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[assignment]
+
+    def trained_modules(self) -> list[th.nn.Module]:
+        """The networks that have an optimizer (the target critic has none)."""
+        modules: list[th.nn.Module] = [self.observation_model, self.transition_model, self.critic, self.actor]
+        if self.proposer is not None:
+            modules.insert(1, self.proposer)
+        return modules
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            state_space=self.state_space,
+            top_m=self.top_m,
+            net_arch=self.net_arch,
+            observation_feature_dim=self.observation_feature_dim,
+            lstm_hidden_size=self.lstm_hidden_size,
+            lstm_layers=self.lstm_layers,
+            proposer_feature_dim=self.proposer_feature_dim,
+            proposer_noise_dim=self.proposer_noise_dim,
+            use_proposer=self.use_proposer,
+            n_critics=self.n_critics,
+        )
+        return data
+
+    def set_training_mode(self, mode: bool) -> None:
+        for module in self.trained_modules():
+            module.train(mode)
+        self.training = mode
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        raise NotImplementedError(
+            "DualSMC acts by filtering and planning, which needs the belief: call DualSMC.predict(obs, state, episode_start)"
+        )
+
+
+MlpPolicy = DualSMCPolicy
