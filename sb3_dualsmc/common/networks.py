@@ -44,6 +44,36 @@ def mlp(input_dim: int, hidden: list[int], output_dim: int, activation: type[nn.
     return nn.Sequential(*layers)
 
 
+class SplitInputMLP(nn.Module):
+    """
+    ``mlp(dim_a + dim_b, hidden, output)`` on the concatenation [a, b], with the first layer split into W_a a + W_b b.
+
+    When one ``a`` is paired with many ``b`` (an observation's feature with K particles), ``W_a a`` is computed once
+    per ``a`` instead of once per pair: the same function, with the first layer's cost on the pairs cut to dim_b.
+
+    :param dim_a: size of the shared input
+    :param dim_b: size of the per-pair input
+    :param hidden: hidden widths (at least one)
+    :param output_dim: output size
+    """
+
+    def __init__(self, dim_a: int, dim_b: int, hidden: list[int], output_dim: int) -> None:
+        super().__init__()
+        if not hidden:
+            raise ValueError("SplitInputMLP needs at least one hidden layer")
+        self.first_a = nn.Linear(dim_a, hidden[0])
+        self.first_b = nn.Linear(dim_b, hidden[0], bias=False)
+        self.rest = nn.Sequential(nn.ReLU(), mlp(hidden[0], hidden[1:], output_dim))
+
+    def forward(self, a: th.Tensor, b: th.Tensor) -> th.Tensor:
+        """
+        :param a: shared inputs, shape (B, dim_a)
+        :param b: per-pair inputs, shape (B, P, dim_b)
+        :return: outputs for each pair, shape (B, P, output_dim)
+        """
+        return self.rest(self.first_a(a).unsqueeze(1) + self.first_b(b))
+
+
 class StateNormalizer(nn.Module):
     """
     Affine map of a state space onto [-1, 1] per bounded dimension (unbounded dimensions pass unchanged).
@@ -109,7 +139,7 @@ class ObservationModel(nn.Module):
         state_dim = normalizer.center.shape[0]
         self.encoder = nn.Sequential(mlp(obs_dim, encoder_arch, feature_dim), nn.ReLU())
         self.lstm = nn.LSTM(feature_dim, lstm_hidden_size, num_layers=lstm_layers, batch_first=True)
-        self.head = mlp(lstm_hidden_size + state_dim, head_arch, 1)
+        self.head = SplitInputMLP(lstm_hidden_size, state_dim, head_arch, 1)
         self.lstm_layers = lstm_layers
         self.lstm_hidden_size = lstm_hidden_size
 
@@ -140,9 +170,7 @@ class ObservationModel(nn.Module):
         :param states: states to score, shape (B, P, state_dim), each row paired with its own observation
         :return: logits, shape (B, P)
         """
-        n = states.shape[1]
-        x = th.cat([features.unsqueeze(1).expand(-1, n, -1), self.normalizer(states)], dim=-1)
-        return self.head(x).squeeze(-1)
+        return self.head(features, self.normalizer(states)).squeeze(-1)
 
 
 class Proposer(nn.Module):
@@ -174,7 +202,7 @@ class Proposer(nn.Module):
         self.noise_dim = noise_dim
         state_dim = normalizer.center.shape[0]
         self.encoder = nn.Sequential(mlp(obs_dim, encoder_arch, feature_dim), nn.ReLU())
-        self.head = mlp(feature_dim + noise_dim, head_arch, state_dim)
+        self.head = SplitInputMLP(feature_dim, noise_dim, head_arch, state_dim)
 
     def forward(self, obs: th.Tensor, n_samples: int, generator: th.Generator | None = None) -> th.Tensor:
         """
@@ -185,8 +213,7 @@ class Proposer(nn.Module):
         """
         feature = self.encoder(obs)
         noise = th.randn(obs.shape[0], n_samples, self.noise_dim, device=obs.device, generator=generator, dtype=feature.dtype)
-        x = th.cat([feature.unsqueeze(1).expand(-1, n_samples, -1), noise], dim=-1)
-        out = self.head(x)
+        out = self.head(feature, noise)
         if self.normalizer.bounded:
             out = self.normalizer.denormalize(th.tanh(out))
         return out

@@ -1,0 +1,278 @@
+"""The DualSMC algorithm class: learning, the belief across steps and episodes, predict, save/load and bad input."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+from sb3_dualsmc import DualSMC
+from sb3_dualsmc.common.buffers import BeliefReplayBuffer
+
+ENV_ID = "FloorPositioning-v0"
+TINY = {
+    "n_particles": 16,
+    "top_m": 2,
+    "n_trajectories": 4,
+    "planning_horizon": 2,
+    "planner_resample_every": 1,
+    "resample_every": 2,
+    "buffer_size": 2000,
+    "learning_starts": 20,
+    "batch_size": 16,
+    "policy_kwargs": {
+        "net_arch": [16],
+        "observation_feature_dim": 8,
+        "lstm_hidden_size": 8,
+        "lstm_layers": 1,
+        "proposer_feature_dim": 8,
+        "proposer_noise_dim": 4,
+    },
+}
+
+
+def tiny_model(env=ENV_ID, seed: int = 0, **overrides) -> DualSMC:
+    return DualSMC("MlpPolicy", env, seed=seed, **{**TINY, **overrides})
+
+
+def short_episodes(n_envs: int = 1, steps: int = 12, vec_env_cls=DummyVecEnv):
+    """The floor domain with episodes truncated after ``steps`` steps."""
+    # "module:Env-v0" makes Gymnasium import the module (which registers the env) in fresh subprocesses too
+    return make_vec_env(f"dualsmc_envs:{ENV_ID}", n_envs=n_envs, seed=0, vec_env_cls=vec_env_cls, env_kwargs={"max_episode_steps": steps})
+
+
+def in_start_region(states: np.ndarray) -> np.ndarray:
+    x, y = states[..., 0], states[..., 1]
+    in_band = ((y >= 0.1) & (y <= 0.4)) | ((y >= 0.6) & (y <= 0.9))
+    return (x >= 0.8) & (x <= 1.2) & in_band
+
+
+@pytest.mark.parametrize("n_envs", [1, 2])
+def test_learn_fills_the_belief_buffer_with_true_states_and_trains(n_envs: int) -> None:
+    env = short_episodes(n_envs, steps=200)
+    model = tiny_model(env)
+    model.learn(60)
+    buffer = model.replay_buffer
+    assert isinstance(buffer, BeliefReplayBuffer)
+    n = buffer.pos
+    assert n == 60 // n_envs
+    assert model._n_updates > 0
+    # the true state of every transition lies in the building, and consecutive transitions chain s' -> s
+    states, next_states = buffer.states[:n], buffer.next_states[:n]
+    assert np.all((states[..., 0] >= 0) & (states[..., 0] <= 2) & (states[..., 1] >= 0) & (states[..., 1] <= 1))
+    np.testing.assert_allclose(next_states[:-1], states[1:])
+    # the true state matches the environment's
+    np.testing.assert_allclose(model._last_states, np.stack(env.get_attr("state")))
+    # the belief fields hold normalised top-M weights (sorted) and a mean inside the particles' hull
+    assert np.all(np.diff(buffer.top_weights[:n], axis=-1) <= 1e-7)
+    assert np.all(buffer.top_weights[:n].sum(-1) <= 1 + 1e-5)
+    assert np.all(buffer.belief_mean[:n] >= buffer.particles[:n].min(axis=2) - 1e-5)
+    for name in ("transition_loss", "observation_loss", "critic_loss", "actor_loss", "proposer_loss"):
+        assert np.isfinite(model.logger.name_to_value[f"train/{name}"])
+
+
+def test_learn_with_subprocess_envs() -> None:
+    env = short_episodes(2, steps=15, vec_env_cls=SubprocVecEnv)
+    try:
+        model = tiny_model(env)
+        model.learn(40)
+        assert model.replay_buffer.pos == 20
+        assert np.all(model.replay_buffer.dones[:20].sum(0) >= 1)  # both envs finished an episode
+    finally:
+        env.close()
+
+
+def test_belief_restarts_from_the_prior_at_every_episode_start() -> None:
+    env = short_episodes(1, steps=10)
+    model = tiny_model(env, learning_starts=0)
+    model.learn(30)
+    buffer = model.replay_buffer
+    dones = buffer.dones[:30, 0].astype(bool)
+    assert dones.sum() == 3
+    first_steps = np.concatenate([[0], np.flatnonzero(dones)[:-1] + 1])
+    later_steps = np.setdiff1d(np.arange(30), first_steps)
+    # the first step of each episode weighs particles freshly drawn from the start distribution, with a zero LSTM
+    assert np.all(in_start_region(buffer.particles[first_steps, 0]))
+    assert np.all(buffer.hidden_h[first_steps] == 0) and np.all(buffer.hidden_c[first_steps] == 0)
+    assert np.all(np.abs(buffer.hidden_h[later_steps]).sum(axis=(-1, -2)) > 0)
+    # after the last episode ended, the live belief was restarted too
+    assert int(model._belief.steps[0]) == 0
+    assert bool(in_start_region(model._belief.particles[0].numpy()).all())
+
+
+def test_predict_carries_the_belief_in_state() -> None:
+    model = tiny_model()
+    env = gym.make(ENV_ID)
+    obs, _ = env.reset(seed=3)
+    action, state = model.predict(obs)
+    assert action.shape == (2,) and np.all(np.abs(action) <= 1)
+    particles, log_weights, h, c, steps = state
+    assert particles.shape == (1, 16, 2) and log_weights.shape == (1, 16) and h.shape == c.shape == (1, 1, 8)
+    np.testing.assert_allclose(np.exp(log_weights).sum(-1), 1.0, rtol=1e-5)
+    assert steps.tolist() == [1]
+    obs, *_ = env.step(action)
+    _, state2 = model.predict(obs, state=state, episode_start=np.array([False]))
+    assert state2[4].tolist() == [2]
+    # an episode start throws the belief away and starts from the prior again
+    _, state3 = model.predict(obs, state=state2, episode_start=np.array([True]))
+    assert state3[4].tolist() == [1]
+    # vectorised observations
+    actions, state4 = model.predict(np.stack([obs, obs, obs]))
+    assert actions.shape == (3, 2) and state4[0].shape == (3, 16, 2)
+
+
+def test_deterministic_predict_is_a_function_of_observation_and_state() -> None:
+    model = tiny_model()
+    obs = gym.make(ENV_ID).reset(seed=1)[0]
+    a1, s1 = model.predict(obs, deterministic=True)
+    a2, s2 = model.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(a1, a2)
+    np.testing.assert_array_equal(s1[0], s2[0])
+    a3, _ = model.predict(obs, deterministic=False)
+    a4, _ = model.predict(obs, deterministic=False)
+    assert not np.array_equal(a3, a4)
+
+
+def test_save_load_gives_the_same_deterministic_predictions(tmp_path) -> None:
+    model = tiny_model()
+    model.learn(60)
+    obs = gym.make(ENV_ID).reset(seed=5)[0]
+    before, state = model.predict(obs, deterministic=True)
+    model.save(tmp_path / "model.zip")
+    loaded = DualSMC.load(tmp_path / "model.zip")
+    after, state_after = loaded.predict(obs, deterministic=True)
+    np.testing.assert_allclose(before, after, atol=1e-6)
+    np.testing.assert_allclose(state[0], state_after[0], atol=1e-6)
+    # the target critic, the learned entropy coefficient and every optimizer come back too
+    for p, q in zip(model.policy.critic_target.parameters(), loaded.policy.critic_target.parameters(), strict=True):
+        assert th.equal(p, q)
+    assert th.allclose(model.log_ent_coef, loaded.log_ent_coef)
+    assert not th.allclose(model.log_ent_coef, th.zeros(1))
+    assert loaded.policy.actor.optimizer.state_dict()["state"], "the actor's Adam moments were not restored"
+    # and a loaded model keeps learning
+    loaded.set_env(make_vec_env(ENV_ID, n_envs=1, seed=1))
+    loaded.learn(30)
+    assert loaded._n_updates > model._n_updates
+
+
+def test_same_seed_reproduces_the_run() -> None:
+    runs = []
+    for _ in range(2):
+        model = tiny_model(seed=7)
+        model.learn(50)
+        runs.append(model)
+    a, b = (r.replay_buffer for r in runs)
+    np.testing.assert_array_equal(a.observations[:50], b.observations[:50])
+    np.testing.assert_array_equal(a.particles[:50], b.particles[:50])
+    for p, q in zip(runs[0].policy.parameters(), runs[1].policy.parameters(), strict=True):
+        assert th.equal(p, q)
+    other = tiny_model(seed=8)
+    other.learn(50)
+    assert not np.array_equal(a.observations[:50], other.replay_buffer.observations[:50])
+
+
+def test_evaluate_policy_and_eval_callback_use_the_belief(tmp_path) -> None:
+    model = tiny_model()
+    eval_env = short_episodes(1, steps=15)
+    rewards, lengths = evaluate_policy(model, eval_env, n_eval_episodes=3, return_episode_rewards=True)
+    assert len(rewards) == 3 and all(length == 15 or r > 0 for r, length in zip(rewards, lengths, strict=True))
+    callback = EvalCallback(
+        eval_env, n_eval_episodes=2, eval_freq=25, best_model_save_path=str(tmp_path), log_path=str(tmp_path), verbose=0
+    )
+    model.learn(50, callback=callback)
+    assert len(callback.evaluations_timesteps) == 2
+    assert (tmp_path / "best_model.zip").exists()
+
+
+def test_degenerate_weights_fall_back_to_uniform_and_are_counted(monkeypatch) -> None:
+    model = tiny_model()
+    obs = gym.make(ENV_ID).reset(seed=0)[0]
+
+    def nan_logits(features: th.Tensor, states: th.Tensor) -> th.Tensor:
+        return th.full(states.shape[:2], float("nan"))
+
+    monkeypatch.setattr(model.policy.observation_model, "logits", nan_logits)
+    action, state = model.predict(obs)
+    assert np.all(np.isfinite(action))
+    assert model.n_degenerate_weights == 1
+    np.testing.assert_allclose(state[1], np.full((1, 16), -np.log(16)), rtol=1e-5)
+
+
+# --- bad input ---------------------------------------------------------------------------------------------------
+def test_wrong_observation_shape_or_dtype_is_refused() -> None:
+    model = tiny_model()
+    with pytest.raises(ValueError, match="shape"):
+        model.predict(np.zeros(3, dtype=np.float32))
+    with pytest.raises(TypeError, match="dtype"):
+        model.predict(np.array(["a", "b", "c", "d"]))
+    with pytest.raises(ValueError, match="NaN"):
+        model.predict(np.array([0.1, np.nan, 0.2, 0.3], dtype=np.float32))
+
+
+def test_a_nan_in_the_belief_state_is_refused() -> None:
+    model = tiny_model()
+    obs = np.zeros(4, dtype=np.float32)
+    _, state = model.predict(obs)
+    particles = state[0].copy()
+    particles[0, 3, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN in the belief"):
+        model.predict(obs, state=(particles, *state[1:]))
+    with pytest.raises(ValueError, match="shape"):
+        model.predict(obs, state=(state[0][:, :5], *state[1:]))
+
+
+class NoStateInfo(gym.Wrapper):
+    """The floor domain with the true state removed from info."""
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        return obs, {k: v for k, v in info.items() if k != "state"}
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, {k: v for k, v in info.items() if k != "state"}
+
+
+def test_an_env_without_the_true_state_in_info_is_refused() -> None:
+    model = tiny_model(NoStateInfo(gym.make(ENV_ID)))
+    with pytest.raises(ValueError, match=r"info\['state'\]"):
+        model.learn(10)
+
+
+class NoStateSpace(gym.Env):
+    observation_space = spaces.Box(-1, 1, (4,), np.float32)
+    action_space = spaces.Box(-1, 1, (2,), np.float32)
+
+
+class DiscreteActions(NoStateSpace):
+    action_space = spaces.Discrete(3)
+    state_space = spaces.Box(0, 1, (2,), np.float32)
+
+
+def test_an_env_without_a_state_space_or_with_discrete_actions_is_refused() -> None:
+    with pytest.raises(ValueError, match="state_space"):
+        tiny_model(NoStateSpace())
+    with pytest.raises(ValueError, match="Box"):
+        tiny_model(DiscreteActions())
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"top_m": 20}, "top_m"),
+        ({"proposer_fraction": 1.5}, "proposer_fraction"),
+        ({"planning_horizon": 0}, "planning_horizon"),
+        ({"n_trajectories": 0}, "n_trajectories"),
+        ({"n_particles": 0}, "n_particles"),
+        ({"resample_every": 0}, "resample_every"),
+        ({"resampling": "stratified-ish"}, "resampling"),
+        ({"policy_kwargs": {"net_arch": {"critc": [8]}}}, "net_arch"),
+    ],
+)
+def test_invalid_hyperparameters_are_refused(overrides: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        tiny_model(**overrides)
