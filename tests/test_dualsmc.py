@@ -42,7 +42,8 @@ def tiny_model(env=ENV_ID, seed: int = 0, **overrides) -> DualSMC:
 def short_episodes(n_envs: int = 1, steps: int = 12, vec_env_cls=DummyVecEnv):
     """The floor domain with episodes truncated after ``steps`` steps."""
     # "module:Env-v0" makes Gymnasium import the module (which registers the env) in fresh subprocesses too
-    return make_vec_env(f"dualsmc_envs:{ENV_ID}", n_envs=n_envs, seed=0, vec_env_cls=vec_env_cls, env_kwargs={"max_episode_steps": steps})
+    kwargs = {"max_episode_steps": steps}
+    return make_vec_env(f"dualsmc_envs:{ENV_ID}", n_envs=n_envs, seed=0, vec_env_cls=vec_env_cls, env_kwargs=kwargs)
 
 
 def in_start_region(states: np.ndarray) -> np.ndarray:
