@@ -221,61 +221,48 @@ class Proposer(nn.Module):
 
 class TransitionModel(nn.Module):
     """
-    T_ψ(s, a): Gaussian residual dynamics s' = s + μ_ψ(s, a) + σ_ψ(s, a) ε, and a reward head r_ψ(s, a).
+    T_ψ(s, a): Gaussian residual dynamics s' = s + μ_ψ(s, a) + σ_ψ(s, a) ε and the reward r_ψ(s, a), one network with
+    2D + 1 outputs (Algorithm 2, line 6: "ŝ_{i+1}, r_i ~ T_ψ(ŝ_i, a_i)").
 
     :param normalizer: the state normaliser
     :param action_dim: size of the (scaled, [-1, 1]) action
-    :param dynamics_arch: hidden widths of the dynamics network (outputs mean and log-std of the residual)
-    :param reward_arch: hidden widths of the reward network
+    :param net_arch: hidden widths
     """
 
-    def __init__(self, normalizer: StateNormalizer, action_dim: int, dynamics_arch: list[int], reward_arch: list[int]) -> None:
+    def __init__(self, normalizer: StateNormalizer, action_dim: int, net_arch: list[int]) -> None:
         super().__init__()
         self.normalizer = normalizer
         self.state_dim = state_dim = normalizer.center.shape[0]
-        self.dynamics = mlp(state_dim + action_dim, dynamics_arch, 2 * state_dim)
-        self.reward = mlp(state_dim + action_dim, reward_arch, 1)
+        self.net = mlp(state_dim + action_dim, net_arch, 2 * state_dim + 1)
 
-    def distribution(self, states: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    def forward(self, states: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """
         :param states: states, shape (..., state_dim)
-        :param actions: scaled actions, shape (..., action_dim)
-        :return: mean and log-std of the residual s' − s, each (..., state_dim)
-        """
-        out = self.dynamics(th.cat([self.normalizer(states), actions], dim=-1))
-        mean, log_std = out.split(self.state_dim, dim=-1)
-        return mean, th.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
-
-    def log_prob(self, states: th.Tensor, actions: th.Tensor, next_states: th.Tensor) -> th.Tensor:
-        """Gaussian log-likelihood of the observed residual, summed over state dimensions, shape (...)."""
-        mean, log_std = self.distribution(states, actions)
-        z = (next_states - states - mean) * th.exp(-log_std)
-        return (-0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
-
-    def predict_reward(self, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """Predicted reward r(s, a), shape (...)."""
-        return self.reward(th.cat([self.normalizer(states), actions], dim=-1)).squeeze(-1)
-
-    def sample(
-        self, states: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None, with_reward: bool = False
-    ) -> tuple[th.Tensor, th.Tensor | None]:
-        """
-        Sample s' ~ T_ψ(· | s, a), clamped to the state space.
-
-        :param states: shape (..., state_dim)
-        :param actions: shape (..., action_dim), broadcast against ``states``' leading dimensions
-        :param generator: source of ε
-        :param with_reward: also return r(s, a)
-        :return: next states (..., state_dim) and rewards (...) or None
+        :param actions: scaled actions, shape (..., action_dim), broadcast against ``states``' leading dimensions
+        :return: mean and log-std of the residual s' − s (each (..., state_dim)) and the reward (...)
         """
         actions = actions.expand(*states.shape[:-1], actions.shape[-1])
-        x = th.cat([self.normalizer(states), actions], dim=-1)
-        mean, log_std = self.dynamics(x).split(self.state_dim, dim=-1)
-        log_std = th.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
+        out = self.net(th.cat([self.normalizer(states), actions], dim=-1))
+        d = self.state_dim
+        return out[..., :d], th.clamp(out[..., d : 2 * d], LOG_STD_MIN, LOG_STD_MAX), out[..., 2 * d]
+
+    def log_prob(self, states: th.Tensor, actions: th.Tensor, next_states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Gaussian log-likelihood of the observed residual (summed over dimensions) and the predicted reward."""
+        mean, log_std, reward = self(states, actions)
+        z = (next_states - states - mean) * th.exp(-log_std)
+        return (-0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1), reward
+
+    def sample(
+        self, states: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Sample s' ~ T_ψ(· | s, a), clamped to the state space, and predict r(s, a).
+
+        :return: next states (..., state_dim) and rewards (...)
+        """
+        mean, log_std, reward = self(states, actions)
         noise = th.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
-        next_states = self.normalizer.clamp(states + mean + th.exp(log_std) * noise)
-        reward = self.reward(x).squeeze(-1) if with_reward else None
-        return next_states, reward
+        return self.normalizer.clamp(states + mean + th.exp(log_std) * noise), reward
 
 
 class TwinCritic(nn.Module):

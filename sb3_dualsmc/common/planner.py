@@ -48,8 +48,9 @@ class SMCPlanner:
     advantage of eq. 3, A = Q(ŝ_i, a_i) − Q(ŝ_{i−1}, a_{i−1}) + r_{i−1} − log π(a_i | ·) (previous Q and r are 0 at
     i = t). Every ``resample_every`` steps the trajectories are resampled by weight, reindexing every per-trajectory
     array (states, mean, first action, previous Q and reward), and their weights reset (lines 10-12). At the end one
-    trajectory is drawn by its weight and its first action executed (line 15; after a resampling the weights are
-    uniform, as in the paper).
+    trajectory is drawn by its weight and its first action executed (line 15: the paper resamples, then draws uniformly,
+    which is the same distribution; skipping the last resampling keeps the weights, so that ``deterministic=True`` can
+    execute the highest-weight trajectory).
 
     :param n_trajectories: N
     :param horizon: H, the number of planning steps
@@ -123,7 +124,8 @@ class SMCPlanner:
             prev_q, prev_r = q, reward.view(n_envs, n, top_m)
             if record_trajectories:
                 path.append(states)
-            if (i + 1) % self.resample_every == 0:  # lines 10-12
+            # lines 10-12; not after the last step, where drawing one trajectory by weight (line 15) is the same draw
+            if (i + 1) % self.resample_every == 0 and i + 1 < self.horizon:
                 ancestors = self.resample_scheme(th.softmax(log_w, dim=-1), n, generator)
                 states, belief_mean = states[env_index, ancestors], belief_mean[env_index, ancestors]
                 first_action, prev_q, prev_r = (

@@ -26,10 +26,11 @@ def normalize_log_weights(log_weights: th.Tensor) -> tuple[th.Tensor, th.Tensor]
     :param log_weights: unnormalised log-weights, shape (B, K)
     :return: normalised log-weights (B, K), and a boolean mask (B,) of the rows that were repaired
     """
-    log_weights = th.nan_to_num(log_weights, nan=-th.inf, posinf=th.finfo(log_weights.dtype).max)
-    total = th.logsumexp(log_weights, dim=-1, keepdim=True)
-    degenerate = ~th.isfinite(total.squeeze(-1))
-    normalized = log_weights - total
+    log_weights = th.nan_to_num(log_weights, nan=-th.inf, posinf=th.finfo(log_weights.dtype).max, neginf=-th.inf)
+    peak = log_weights.max(dim=-1, keepdim=True).values
+    degenerate = ~th.isfinite(peak.squeeze(-1))
+    shifted = log_weights - th.where(th.isfinite(peak), peak, th.zeros_like(peak))
+    normalized = shifted - th.logsumexp(shifted, dim=-1, keepdim=True)
     if bool(degenerate.any()):
         uniform = th.full_like(log_weights, -math.log(log_weights.shape[-1]))
         normalized = th.where(degenerate.unsqueeze(-1), uniform, normalized)

@@ -70,6 +70,11 @@ class DualSMC(OffPolicyAlgorithm):
     :param planning_horizon: H, planning steps per trajectory
     :param planner_resample_every: resample the planning trajectories every ``planner_resample_every`` planning steps
     :param resampling: the resampling scheme of the filter and the planner (``"multinomial"`` or ``"systematic"``)
+    :param discriminator_negatives: how many of the filter's K particles, and how many proposals, each transition
+        contributes to Z's loss as negatives (None: all K and K proposals, as the paper). A uniform subsample without
+        replacement keeps the loss unbiased and makes the update much cheaper.
+    :param mixed_precision: run the discriminator's large batch (B × (1 + 2 × negatives) rows) under bfloat16
+        autocast. ``"auto"``: on CUDA with bf16 support, and on CPUs with AMX (where it is 2-3× faster).
     :param ent_coef: entropy coefficient α: ``"auto"`` (learned, starting at 1.0), ``"auto_X"`` (learned from X),
         or a float (fixed)
     :param target_entropy: target entropy of the learned α (``"auto"``: −|A|)
@@ -110,6 +115,8 @@ class DualSMC(OffPolicyAlgorithm):
         planning_horizon: int = 10,
         planner_resample_every: int = 3,
         resampling: str = "multinomial",
+        discriminator_negatives: int | None = None,
+        mixed_precision: bool | str = "auto",
         ent_coef: str | float = "auto",
         target_entropy: str | float = "auto",
         state_space: spaces.Box | None = None,
@@ -157,6 +164,8 @@ class DualSMC(OffPolicyAlgorithm):
         self.planning_horizon = planning_horizon
         self.planner_resample_every = planner_resample_every
         self.resampling = resampling
+        self.discriminator_negatives = discriminator_negatives
+        self.mixed_precision = mixed_precision
         self.ent_coef = ent_coef
         self.target_entropy = target_entropy
         self.state_space = state_space
@@ -200,6 +209,13 @@ class DualSMC(OffPolicyAlgorithm):
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
         if self.top_m > self.n_particles:
             raise ValueError(f"top_m (M={self.top_m}) cannot exceed n_particles (K={self.n_particles})")
+        negatives = self.discriminator_negatives
+        if negatives is not None and not (isinstance(negatives, int | np.integer) and 1 <= negatives <= self.n_particles):
+            raise ValueError(
+                f"discriminator_negatives must be None or an integer in [1, K={self.n_particles}], got {negatives!r}"
+            )
+        if self.mixed_precision not in (True, False, "auto"):
+            raise ValueError(f"mixed_precision must be True, False or 'auto', got {self.mixed_precision!r}")
         if not 0.0 <= float(self.proposer_fraction) <= 1.0:
             raise ValueError(
                 f"proposer_fraction must lie in [0, 1] (K' = K·(1 − fraction) resampled particles, 0 <= K' <= K), "
@@ -208,6 +224,8 @@ class DualSMC(OffPolicyAlgorithm):
 
     def _setup_model(self) -> None:
         self._validate_hyperparameters()
+        # Denormal floats (which the discriminator's tiny gradients produce) slow CPU matmuls down ~10×: flush them.
+        th.set_flush_denormal(True)
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         policy_kwargs = {"state_space": self.state_space, "top_m": self.top_m, **self.policy_kwargs}
@@ -241,6 +259,18 @@ class DualSMC(OffPolicyAlgorithm):
         )
         self.planner = SMCPlanner(self.n_trajectories, self.planning_horizon, self.planner_resample_every, self.resampling)
         self._setup_entropy()
+        self._autocast_dtype = th.bfloat16 if self._use_mixed_precision() else None
+
+    def _use_mixed_precision(self) -> bool:
+        if self.mixed_precision != "auto":
+            return bool(self.mixed_precision)
+        if self.device.type == "cuda":
+            return th.cuda.is_bf16_supported()
+        try:
+            with open("/proc/cpuinfo") as cpuinfo:
+                return "amx_bf16" in cpuinfo.read()
+        except OSError:
+            return False
 
     def _setup_entropy(self) -> None:
         action_dim = int(np.prod(self.action_space.shape))
@@ -263,9 +293,7 @@ class DualSMC(OffPolicyAlgorithm):
         return self.policy.actor.sample(top_states, mean, generator)
 
     def _model_fn(self, states: th.Tensor, actions: th.Tensor, generator: th.Generator | None) -> tuple[th.Tensor, th.Tensor]:
-        next_states, reward = self.policy.transition_model.sample(states, actions, generator, with_reward=True)
-        assert reward is not None
-        return next_states, reward
+        return self.policy.transition_model.sample(states, actions, generator)
 
     def _value_fn(self, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
         return self.policy.critic.min_q(states, actions)
@@ -413,19 +441,26 @@ class DualSMC(OffPolicyAlgorithm):
                 opt.zero_grad(set_to_none=True)
 
             # Transition model T_ψ: Gaussian likelihood of s' − s, and its reward head (Algorithm 2, line 6).
-            transition_loss = -t_model.log_prob(data.states, data.actions, data.next_states).mean()
-            reward_loss = F.mse_loss(t_model.predict_reward(data.states, data.actions), rewards)
+            log_prob, predicted_reward = t_model.log_prob(data.states, data.actions, data.next_states)
+            transition_loss = -log_prob.mean()
+            reward_loss = F.smooth_l1_loss(predicted_reward, rewards)  # Huber: ±100 rewards must not swamp the NLL
             (transition_loss + reward_loss).backward()
 
             # Observation model Z_θ against proposer P_φ (eq. 2): Z scores the true state high and both the filter's
             # particles and the proposer's particles low, each paired with its own observation o_t; P fools Z.
-            features, _ = z_model.encode(data.observations, (data.hidden_h, data.hidden_c))
-            candidates = [data.states.unsqueeze(1), data.particles]
-            if proposer is not None:
-                proposals = proposer(data.observations, self.n_particles)
-                candidates.append(proposals)
-            logits = z_model.logits(features, th.cat(candidates, dim=1))
-            n_k = data.particles.shape[1]
+            n_k = self.discriminator_negatives or self.n_particles
+            particles = data.particles
+            if n_k < self.n_particles:  # an unbiased subsample of the filter's particles, without replacement
+                keep = th.rand(particles.shape[:2], device=self.device).topk(n_k, dim=1).indices
+                particles = particles.gather(1, keep.unsqueeze(-1).expand(-1, -1, particles.shape[-1]))
+            with th.autocast(
+                self.device.type, dtype=self._autocast_dtype or th.float32, enabled=self._autocast_dtype is not None
+            ):
+                features, _ = z_model.encode(data.observations, (data.hidden_h, data.hidden_c))
+                candidates = [data.states.unsqueeze(1), particles]
+                if proposer is not None:
+                    candidates.append(proposer(data.observations, n_k))
+                logits = z_model.logits(features, th.cat(candidates, dim=1)).float()
             real, fake_filter = logits[:, 0], logits[:, 1 : 1 + n_k]
             z_loss = -(F.logsigmoid(real) + F.logsigmoid(-fake_filter).mean(-1))
             if proposer is not None:

@@ -17,8 +17,7 @@ DEFAULT_NET_ARCH: dict[str, list[int]] = {
     "observation_head": [256, 256],  # Z: (LSTM feature, s) -> 256 -> 256 -> 1
     "proposer_encoder": [256, 256],  # P: o -> 256 -> 256 -> 64
     "proposer_head": [256, 256, 256],  # P: (feature, ε) -> 256 x 3 -> D
-    "transition": [256, 256, 256],  # T: (s, a) -> 256 x 3 -> (μ, log σ)
-    "reward": [256, 256],  # T's reward head: (s, a) -> 256 -> 256 -> r
+    "transition": [256, 256, 256],  # T: (s, a) -> 256 x 3 -> (μ, log σ, r)
     "critic": [256, 256],  # Q: (s, a) -> 256 -> 256 -> 1, twin
     "actor": [256, 256],  # π: (mean, top-M) -> 256 -> 256 -> (μ, log σ)
 }
@@ -26,8 +25,8 @@ DEFAULT_NET_ARCH: dict[str, list[int]] = {
 
 class DualSMCPolicy(BasePolicy):
     """
-    Holds the networks of DualSMC: observation model Z (with its LSTM), proposer P, transition model T (with a
-    reward head), twin critic Q with a target copy, and the belief policy π. Acting (filtering and planning) is the
+    Holds the networks of DualSMC: observation model Z (with its LSTM), proposer P, transition model T (which
+    also predicts the reward), twin critic Q with a target copy, and the belief policy π. Acting (filtering and planning) is the
     algorithm's job: use :meth:`sb3_dualsmc.DualSMC.predict`.
 
     :param observation_space: the (flat ``Box``) observation space
@@ -126,7 +125,7 @@ class DualSMCPolicy(BasePolicy):
             if self.use_proposer
             else None
         )
-        self.transition_model = TransitionModel(self.normalizer, action_dim, arch["transition"], arch["reward"])
+        self.transition_model = TransitionModel(self.normalizer, action_dim, arch["transition"])
         self.critic = TwinCritic(self.normalizer, action_dim, arch["critic"], self.n_critics)
         self.critic_target = copy.deepcopy(self.critic)
         self.critic_target.requires_grad_(False)

@@ -1,0 +1,113 @@
+"""
+Speed of DualSMC at the paper's floor-positioning sizes (K = 100, N = 30, M = 3, H = 10, batch 64).
+
+    python benchmarks/speed.py [--label NAME] [--learn-steps 600] [--long-steps 0] [--out benchmarks/results/speed.json]
+
+Measures one acting step (``predict``: filter update + planner + resampling + transition), the planner alone, one
+gradient update of all networks, env steps per second of ``learn`` (one update per step), and the peak resident
+memory. ``--long-steps N`` also runs ``learn`` for N steps and records the resident memory every N/10 steps (it should
+stay flat). Results are printed and merged into the JSON file under ``--label`` (the first working version's
+figures are kept there under "baseline").
+"""
+
+import argparse
+import json
+import os
+import platform
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+import torch as th
+
+
+def rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def timed(fn, repeats: int) -> float:
+    """Median milliseconds of ``fn()`` over ``repeats`` calls (after two warm-up calls)."""
+    fn()
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return 1e3 * float(np.median(times))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--label", default="current")
+    parser.add_argument("--learn-steps", type=int, default=600)
+    parser.add_argument("--long-steps", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "speed.json"))
+    parser.add_argument("--kwargs", default="{}", help="extra DualSMC arguments as JSON (speed levers)")
+    args = parser.parse_args()
+
+    from sb3_dualsmc import DualSMC
+
+    sizes = dict(n_particles=100, n_trajectories=30, top_m=3, planning_horizon=10, batch_size=64)
+    model = DualSMC(
+        "MlpPolicy",
+        "FloorPositioning-v0",
+        learning_starts=1000,
+        seed=args.seed,
+        device=args.device,
+        **sizes,
+        **json.loads(args.kwargs),
+    )
+    model.learn(1000)  # fill the buffer (random actions, no updates) and set up the logger
+    env = model.get_env()
+    obs = env.reset()
+    state = model.predict(obs)[1]
+
+    def act() -> None:
+        nonlocal state
+        _, state = model.predict(obs, state=state)
+
+    summary = model._summary
+    results = {
+        "acting_ms": timed(act, 200),
+        "planner_ms": timed(lambda: model._plan(summary, False), 200),
+        "update_ms": timed(lambda: model.train(1, 64), 50),
+    }
+    model.learning_starts = 0
+    start = time.perf_counter()
+    model.learn(args.learn_steps, reset_num_timesteps=False)
+    results["learn_steps_per_s"] = args.learn_steps / (time.perf_counter() - start)
+    if args.long_steps:
+        trace = []
+        chunk = max(args.long_steps // 10, 1)
+        for _ in range(10):
+            model.learn(chunk, reset_num_timesteps=False)
+            trace.append(round(rss_mb(), 1))
+        results["rss_mb_trace"] = trace
+    results["peak_rss_mb"] = peak_rss_mb()
+    results["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {th.__version__}"
+    results["threads"] = th.get_num_threads()
+    results["seed"] = args.seed
+    results["kwargs"] = json.loads(args.kwargs)
+    results["date"] = time.strftime("%Y-%m-%d %H:%M")
+    for key, value in results.items():
+        print(f"{key:>20}: {value:.2f}" if isinstance(value, float) else f"{key:>20}: {value}")
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    data = json.loads(out.read_text()) if out.exists() else {}
+    data[args.label] = results
+    out.write_text(json.dumps(data, indent=2) + "\n")
+    print(f"written to {out} under {args.label!r}")
+
+
+if __name__ == "__main__":
+    main()
