@@ -56,7 +56,7 @@ def main() -> None:
 
     from sb3_dualsmc import DualSMC
 
-    sizes = dict(n_particles=100, n_trajectories=30, top_m=3, planning_horizon=10, batch_size=64)
+    sizes = {"n_particles": 100, "n_trajectories": 30, "top_m": 3, "planning_horizon": 10, "batch_size": 64}
     model = DualSMC(
         "MlpPolicy",
         "FloorPositioning-v0",

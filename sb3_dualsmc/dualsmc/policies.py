@@ -25,9 +25,9 @@ DEFAULT_NET_ARCH: dict[str, list[int]] = {
 
 class DualSMCPolicy(BasePolicy):
     """
-    Holds the networks of DualSMC: observation model Z (with its LSTM), proposer P, transition model T (which
-    also predicts the reward), twin critic Q with a target copy, and the belief policy π. Acting (filtering and planning) is the
-    algorithm's job: use :meth:`sb3_dualsmc.DualSMC.predict`.
+    Holds the networks of DualSMC: observation model Z (with its LSTM), proposer P, transition model T (which also
+    predicts the reward), twin critic Q with a target copy, and the belief policy π. Acting (filtering and planning)
+    is the algorithm's job: use :meth:`sb3_dualsmc.DualSMC.predict`.
 
     :param observation_space: the (flat ``Box``) observation space
     :param action_space: the ``Box`` action space
