@@ -153,7 +153,13 @@ def test_save_load_gives_the_same_deterministic_predictions(tmp_path) -> None:
         assert th.equal(p, q)
     assert th.allclose(model.log_ent_coef, loaded.log_ent_coef)
     assert not th.allclose(model.log_ent_coef, th.zeros(1))
-    assert loaded.policy.actor.optimizer.state_dict()["state"], "the actor's Adam moments were not restored"
+    assert loaded.policy.optimizer.state_dict()["state"], "the Adam moments were not restored"
+    for a, b in zip(
+        model.policy.optimizer.state_dict()["state"].values(),
+        loaded.policy.optimizer.state_dict()["state"].values(),
+        strict=True,
+    ):
+        assert th.equal(a["exp_avg"], b["exp_avg"])
     # and a loaded model keeps learning
     loaded.set_env(make_vec_env(ENV_ID, n_envs=1, seed=1))
     loaded.learn(30)

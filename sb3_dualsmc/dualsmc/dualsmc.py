@@ -427,7 +427,7 @@ class DualSMC(OffPolicyAlgorithm):
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         policy = self.policy
         policy.set_training_mode(True)
-        optimizers = [m.optimizer for m in policy.trained_modules()]
+        optimizers = [policy.optimizer]
         if self.ent_coef_optimizer is not None:
             optimizers.append(self.ent_coef_optimizer)
         self._update_learning_rate(optimizers)
@@ -610,19 +610,12 @@ class DualSMC(OffPolicyAlgorithm):
         return [*super()._excluded_save_params(), "particle_filter", "planner", "_belief", "_summary", "_last_states"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        state_dicts = ["policy"]
-        state_dicts += [f"policy.{name}.optimizer" for name in self._module_names()]
+        state_dicts = ["policy", "policy.optimizer"]
         tensors: list[str] = []
         if self.ent_coef_optimizer is not None:
             state_dicts.append("ent_coef_optimizer")
             tensors.append("log_ent_coef")
         return state_dicts, tensors
-
-    def _module_names(self) -> list[str]:
-        names = ["observation_model", "transition_model", "critic", "actor"]
-        if self.policy_kwargs.get("use_proposer", True):
-            names.insert(1, "proposer")
-        return names
 
     def learn(
         self: SelfDualSMC,

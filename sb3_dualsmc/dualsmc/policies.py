@@ -1,4 +1,4 @@
-"""The DualSMC policy: the five networks of the paper (Table "Network details") and their optimizers."""
+"""The DualSMC policy: the five networks of the paper (Table "Network details") and their optimizer."""
 
 import copy
 from typing import Any
@@ -42,8 +42,8 @@ class DualSMCPolicy(BasePolicy):
     :param proposer_noise_dim: size of P's noise ε
     :param use_proposer: build P (False for the "DualSMC w/o proposer" ablation)
     :param n_critics: number of Q-networks
-    :param optimizer_class: the optimizer of every network
-    :param optimizer_kwargs: extra arguments of the optimizer
+    :param optimizer_class: the optimizer of all networks (one parameter group per network)
+    :param optimizer_kwargs: extra arguments of the optimizer (Adam defaults to ``fused=True``)
     """
 
     def __init__(
@@ -130,12 +130,16 @@ class DualSMCPolicy(BasePolicy):
         self.critic_target = copy.deepcopy(self.critic)
         self.critic_target.requires_grad_(False)
         self.actor = BeliefActor(self.normalizer, self.top_m, action_dim, arch["actor"])
-        lr = lr_schedule(1)
-        for module in self.trained_modules():
-            module.optimizer = self.optimizer_class(module.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[assignment]
+        # One optimizer, one parameter group per network: the same per-parameter Adam as five optimizers, in one
+        # (fused, where the optimizer supports it) step.
+        kwargs = dict(self.optimizer_kwargs)
+        if self.optimizer_class is th.optim.Adam and "fused" not in kwargs and "foreach" not in kwargs:
+            kwargs["fused"] = True
+        groups = [{"params": list(m.parameters())} for m in self.trained_modules()]
+        self.optimizer = self.optimizer_class(groups, lr=lr_schedule(1), **kwargs)
 
     def trained_modules(self) -> list[th.nn.Module]:
-        """The networks that have an optimizer (the target critic has none)."""
+        """The trained networks (the target critic is not: it follows the critic by Polyak averaging)."""
         modules: list[th.nn.Module] = [self.observation_model, self.transition_model, self.critic, self.actor]
         if self.proposer is not None:
             modules.insert(1, self.proposer)

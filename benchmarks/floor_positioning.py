@@ -1,0 +1,138 @@
+"""
+Train DualSMC on FloorPositioning-v0 with the paper's hyperparameters (zoo_configs/dualsmc.yml, column A), in
+resumable chunks, evaluating on held-out episodes along the way.
+
+    python benchmarks/floor_positioning.py --run-dir /work/runs/floor_seed0 --seed 0 --total-steps 1000000 \
+        [--chunk 10000] [--eval-episodes 50] [--final-episodes 1000] [--kwargs '{"discriminator_negatives": 16}']
+
+Every chunk it saves the model and the replay buffer into ``--run-dir`` and appends a point to the learning curve
+(env steps, episodes, training wall-clock, held-out success and steps, filter RMSE). Run the same command again to
+resume: it loads the checkpoint and continues the same curve. The curve is also written to ``--out`` (JSON) and
+plotted (PNG) beside it. At ``--total-steps`` it evaluates on ``--final-episodes`` held-out episodes.
+"""
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import torch as th
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_hyperparameters(env_id: str) -> dict:
+    config = yaml.safe_load((ROOT / "zoo_configs" / "dualsmc.yml").read_text())[env_id]
+    return {k: v for k, v in config.items() if k not in ("n_timesteps", "policy")}
+
+
+def model_resumes(run_dir: Path) -> int:
+    """Count the resumptions, so that each resumed part seeds its environment differently (and reproducibly)."""
+    counter = run_dir / "resumes.txt"
+    n = int(counter.read_text()) + 1 if counter.exists() else 1
+    counter.write_text(str(n))
+    return n
+
+
+def plot_curve(curve: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [p["env_steps"] for p in curve]
+    hours = [p["train_seconds"] / 3600 for p in curve]
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    axes[0].plot(steps, [100 * p["success_rate"] for p in curve], marker="o")
+    axes[0].set(xlabel="env steps", ylabel="held-out success (%)", ylim=(0, 100))
+    axes[1].plot(hours, [100 * p["success_rate"] for p in curve], marker="o")
+    axes[1].set(xlabel="training wall-clock (h)", ylabel="held-out success (%)", ylim=(0, 100))
+    axes[2].plot(steps, [p["mean_steps"] for p in curve], marker="o", label="steps (successes)")
+    axes[2].plot(steps, [p["mean_rmse"] for p in curve], marker="x", label="filter RMSE ×1")
+    axes[2].set(xlabel="env steps", ylabel="steps / RMSE")
+    axes[2].legend()
+    fig.suptitle("DualSMC on FloorPositioning-v0")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="FloorPositioning-v0")
+    parser.add_argument("--run-dir", required=True)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--total-steps", type=int, default=1_000_000)
+    parser.add_argument("--chunk", type=int, default=10_000)
+    parser.add_argument("--eval-episodes", type=int, default=50)
+    parser.add_argument("--final-episodes", type=int, default=1000)
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--kwargs", default="{}", help="DualSMC arguments overriding the zoo config, as JSON")
+    parser.add_argument("--out", default=None, help="curve JSON (default benchmarks/results/floor_positioning_seed<S>.json)")
+    args = parser.parse_args()
+    if args.threads:
+        th.set_num_threads(args.threads)
+
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_dualsmc import DualSMC
+    from sb3_dualsmc.common.evaluation import evaluate_pomdp
+
+    run_dir = Path(args.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    out = Path(args.out) if args.out else ROOT / "benchmarks" / "results" / f"floor_positioning_seed{args.seed}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    ckpt, buffer_path, curve_path = run_dir / "model.zip", run_dir / "replay_buffer.pkl", run_dir / "curve.json"
+    hyperparameters = {**load_hyperparameters(args.env), **json.loads(args.kwargs)}
+
+    if ckpt.exists():
+        model = DualSMC.load(ckpt, env=make_vec_env(args.env, n_envs=1, seed=args.seed + model_resumes(run_dir)))
+        model.load_replay_buffer(buffer_path)
+        record = json.loads(curve_path.read_text())
+        print(f"resumed at {model.num_timesteps} steps from {ckpt}")
+    else:
+        model = DualSMC("MlpPolicy", args.env, seed=args.seed, verbose=0, **hyperparameters)
+        record = {"env": args.env, "seed": args.seed, "hyperparameters": hyperparameters, "curve": []}
+    train_seconds = record["curve"][-1]["train_seconds"] if record["curve"] else 0.0
+
+    while model.num_timesteps < args.total_steps:
+        steps = min(args.chunk, args.total_steps - model.num_timesteps)
+        start = time.perf_counter()
+        model.learn(steps, reset_num_timesteps=False, log_interval=10**9)
+        chunk_seconds = time.perf_counter() - start
+        train_seconds += chunk_seconds
+        result = evaluate_pomdp(model, args.env, n_episodes=args.eval_episodes)
+        point = {
+            "env_steps": int(model.num_timesteps),
+            "episodes": int(model._episode_num),
+            "train_seconds": round(train_seconds, 1),
+            "success_rate": result.success_rate,
+            "mean_steps": result.mean_steps,
+            "false_target_rate": result.false_target_rate,
+            "mean_rmse": result.mean_rmse,
+            "steps_per_second": round(steps / chunk_seconds, 2),
+        }
+        record["curve"].append(point)
+        model.save(ckpt)
+        model.save_replay_buffer(buffer_path)
+        curve_path.write_text(json.dumps(record, indent=1))
+        out.write_text(json.dumps(record, indent=1))
+        plot_curve(record["curve"], out.with_suffix(".png"))
+        print(json.dumps(point), flush=True)
+
+    if record.get("final", {}).get("env_steps") != model.num_timesteps:
+        finals: dict = {"env_steps": int(model.num_timesteps), "train_seconds": round(train_seconds, 1)}
+        for deterministic in (False, True):
+            result = evaluate_pomdp(model, args.env, n_episodes=args.final_episodes, deterministic=deterministic)
+            finals["deterministic" if deterministic else "stochastic"] = {
+                k: v for k, v in result.to_dict().items() if k not in ("episode_lengths", "episode_successes")
+            }
+            print(result.summary())
+        record["final"] = finals
+        out.write_text(json.dumps(record, indent=1))
+        curve_path.write_text(json.dumps(record, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,166 @@
+"""
+The held-out evaluation protocol for POMDP agents (the paper's floor-positioning tests).
+
+:func:`evaluate_pomdp` runs a fixed set of seeded episodes, disjoint from training, with the agent acting through
+``predict(obs, state, episode_start, deterministic)`` exactly as a user would, several episodes side by side in one
+batched ``predict`` call. It reports the success rate (``info["is_success"]`` within the time limit), the mean steps of
+successful episodes, the rate of episodes that entered a −100 false target, and, for agents that expose a belief,
+the filter RMSE ‖belief mean − true state‖ per time step averaged over episodes.
+"""
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+#: Held-out episodes use seeds HELD_OUT_SEED_OFFSET + i; training seeds are small integers, far below it.
+HELD_OUT_SEED_OFFSET = 10_000_000
+
+
+@dataclass
+class EvaluationResult:
+    """
+    :param n_episodes: episodes run
+    :param success_rate: share of episodes that reached the true target (0-1)
+    :param mean_steps: mean length of the successful episodes (NaN if none)
+    :param false_target_rate: share of episodes that received a −100 false-target reward at least once
+    :param mean_return: mean undiscounted return
+    :param rmse_per_step: filter RMSE at each time step, averaged over the episodes still running (None without belief)
+    :param mean_rmse: RMSE averaged over all steps of all episodes (None without belief)
+    :param deterministic: whether the agent acted deterministically
+    """
+
+    n_episodes: int
+    success_rate: float
+    mean_steps: float
+    false_target_rate: float
+    mean_return: float
+    deterministic: bool
+    rmse_per_step: list[float] | None = None
+    mean_rmse: float | None = None
+    episode_lengths: list[int] = field(default_factory=list)
+    episode_successes: list[bool] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def summary(self) -> str:
+        rmse = f", filter RMSE {self.mean_rmse:.3f}" if self.mean_rmse is not None else ""
+        mode = "deterministic" if self.deterministic else "stochastic"
+        return (
+            f"{self.n_episodes} episodes ({mode}): success {100 * self.success_rate:.1f} %, "
+            f"steps {self.mean_steps:.1f}, false target {100 * self.false_target_rate:.1f} %, "
+            f"return {self.mean_return:.1f}{rmse}"
+        )
+
+
+def belief_mean(state: Any) -> np.ndarray | None:
+    """The belief mean of a DualSMC ``predict`` state (particles (n, K, D), log-weights (n, K), ...), else None."""
+    if isinstance(state, tuple) and len(state) >= 2:
+        particles, log_weights = np.asarray(state[0]), np.asarray(state[1])
+        if particles.ndim == 3 and log_weights.shape == particles.shape[:2]:
+            w = np.exp(log_weights - log_weights.max(-1, keepdims=True))
+            w /= w.sum(-1, keepdims=True)
+            return (w[..., None] * particles).sum(1)
+    return None
+
+
+def evaluate_pomdp(
+    model: Any,
+    env_id: str | Callable[[], gym.Env],
+    n_episodes: int = 1000,
+    deterministic: bool = False,
+    seed_offset: int = HELD_OUT_SEED_OFFSET,
+    batch_size: int = 50,
+    progress_bar: bool = False,
+) -> EvaluationResult:
+    """
+    Run ``n_episodes`` held-out episodes (seeds ``seed_offset + i``) and measure them.
+
+    The belief RMSE uses the state that ``predict`` returns, which DualSMC has already advanced through its transition
+    model: it is compared with the true state *after* the step, i.e. it measures the belief that will weigh the next
+    observation. Agents whose state is not a particle belief get no RMSE.
+
+    :param model: anything with SB3's ``predict(obs, state, episode_start, deterministic)``
+    :param env_id: a Gymnasium id or a function that makes the environment
+    :param n_episodes: number of episodes
+    :param deterministic: act deterministically
+    :param seed_offset: seed of the first episode
+    :param batch_size: episodes run side by side (one batched ``predict`` per step)
+    :param progress_bar: show a tqdm progress bar over episodes
+    """
+    make = (lambda: gym.make(env_id)) if isinstance(env_id, str) else env_id
+    lengths, successes, false_hits, returns = [], [], [], []
+    rmse_sum: list[float] = []
+    rmse_count: list[int] = []
+    has_belief = True
+    bar = None
+    if progress_bar:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n_episodes, desc="evaluating")
+    envs = [make() for _ in range(min(batch_size, n_episodes))]
+    try:
+        for start in range(0, n_episodes, len(envs)):
+            n = min(len(envs), n_episodes - start)
+            obs_list, true_states = [], []
+            for i in range(n):
+                obs, info = envs[i].reset(seed=seed_offset + start + i)
+                obs_list.append(obs)
+                true_states.append(info.get("state"))
+            obs = np.stack(obs_list)
+            active = np.ones(n, dtype=bool)
+            length = np.zeros(n, dtype=int)
+            success = np.zeros(n, dtype=bool)
+            false_hit = np.zeros(n, dtype=bool)
+            ret = np.zeros(n)
+            state, episode_start = None, np.ones(n, dtype=bool)
+            while active.any():
+                actions, state = model.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
+                episode_start = np.zeros(n, dtype=bool)
+                means = belief_mean(state)
+                has_belief = has_belief and means is not None
+                for i in np.flatnonzero(active):
+                    o, r, terminated, truncated, info = envs[i].step(actions[i])
+                    obs[i] = o
+                    length[i] += 1
+                    ret[i] += r
+                    false_hit[i] |= r <= -100
+                    success[i] |= bool(info.get("is_success", False))
+                    if has_belief and "state" in info and means is not None:
+                        t = length[i] - 1
+                        while len(rmse_sum) <= t:
+                            rmse_sum.append(0.0)
+                            rmse_count.append(0)
+                        rmse_sum[t] += float(np.linalg.norm(means[i] - np.asarray(info["state"])))
+                        rmse_count[t] += 1
+                    if terminated or truncated:
+                        active[i] = False
+                        if bar is not None:
+                            bar.update(1)
+            lengths += length.tolist()
+            successes += success.tolist()
+            false_hits += false_hit.tolist()
+            returns += ret.tolist()
+    finally:
+        for env in envs:
+            env.close()
+        if bar is not None:
+            bar.close()
+    successes_arr = np.asarray(successes)
+    lengths_arr = np.asarray(lengths)
+    rmse = [s / c for s, c in zip(rmse_sum, rmse_count, strict=True)] if has_belief and rmse_count else None
+    return EvaluationResult(
+        n_episodes=n_episodes,
+        success_rate=float(successes_arr.mean()),
+        mean_steps=float(lengths_arr[successes_arr].mean()) if successes_arr.any() else float("nan"),
+        false_target_rate=float(np.mean(false_hits)),
+        mean_return=float(np.mean(returns)),
+        deterministic=deterministic,
+        rmse_per_step=rmse,
+        mean_rmse=float(sum(rmse_sum) / sum(rmse_count)) if rmse else None,
+        episode_lengths=lengths_arr.tolist(),
+        episode_successes=successes_arr.tolist(),
+    )
