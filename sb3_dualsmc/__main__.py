@@ -11,9 +11,6 @@ import argparse
 import sys
 import time
 
-import gymnasium as gym
-import numpy as np
-
 
 def demo(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="python -m sb3_dualsmc demo", description="Train and evaluate DualSMC briefly")
@@ -24,6 +21,7 @@ def demo(argv: list[str]) -> int:
     args = parser.parse_args(argv)
 
     from sb3_dualsmc import DualSMC
+    from sb3_dualsmc.common.evaluation import evaluate_pomdp
 
     model = DualSMC("MlpPolicy", args.env, learning_starts=500, seed=args.seed, verbose=0)
     start = time.perf_counter()
@@ -34,26 +32,10 @@ def demo(argv: list[str]) -> int:
         f"({args.timesteps / train_time:.1f} env steps/s)"
     )
 
-    env = gym.make(args.env)
-    successes, lengths = [], []
-    for episode in range(args.episodes):
-        obs, _ = env.reset(seed=1_000_000 + episode)  # held-out seeds, disjoint from training
-        state, start_episode, done, steps, success = None, np.ones(1, dtype=bool), False, 0, False
-        while not done:
-            action, state = model.predict(obs, state=state, episode_start=start_episode, deterministic=False)
-            start_episode = np.zeros(1, dtype=bool)
-            obs, _, terminated, truncated, info = env.step(action)
-            steps += 1
-            success = success or bool(info.get("is_success", False))
-            done = terminated or truncated
-        successes.append(success)
-        if success:
-            lengths.append(steps)
-    rate = 100.0 * float(np.mean(successes))
-    mean_steps = float(np.mean(lengths)) if lengths else float("nan")
+    result = evaluate_pomdp(model, args.env, n_episodes=args.episodes)
     print(
-        f"evaluation over {args.episodes} held-out episodes: success rate {rate:.1f} %, "
-        f"mean steps (successful episodes) {mean_steps:.1f}"
+        f"evaluation over {args.episodes} held-out episodes: success rate {100 * result.success_rate:.1f} %, "
+        f"mean steps (successful episodes) {result.mean_steps:.1f}, filter RMSE {result.mean_rmse:.3f}"
     )
     return 0
 

@@ -1,0 +1,80 @@
+"""The held-out evaluation protocol: seeds, success, steps, false targets and the filter RMSE."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from sb3_dualsmc import DualSMC
+from sb3_dualsmc.common.evaluation import HELD_OUT_SEED_OFFSET, belief_mean, evaluate_pomdp
+
+ENV_ID = "FloorPositioning-v0"
+
+
+class ScriptedAgent:
+    """
+    Moves to the middle height of its floor (d_down = 0.25, the same on both floors) and walks right: a known outcome,
+    the true target (2, 0.25) on the lower floor and the false target (2, 0.75) on the upper one.
+    """
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        a_y = np.clip((0.25 - obs[:, 2]) / 0.05, -1, 1)
+        return np.stack([np.ones_like(a_y), a_y], axis=1).astype(np.float32), state
+
+
+def lower_floor_start(seed: int) -> bool:
+    env = gym.make(ENV_ID)
+    return bool(env.reset(seed=seed)[1]["state"][1] < 0.5)
+
+
+def test_an_agent_that_always_walks_right_succeeds_exactly_on_the_lower_floor() -> None:
+    n = 12
+    result = evaluate_pomdp(ScriptedAgent(), ENV_ID, n_episodes=n, batch_size=5)
+    expected = [lower_floor_start(HELD_OUT_SEED_OFFSET + i) for i in range(n)]
+    assert result.episode_successes == expected
+    assert 0 < sum(expected) < n  # both floors occur, so the test means something
+    assert result.success_rate == pytest.approx(np.mean(expected))
+    # walking right from x in [0.8, 1.2] reaches x >= 2 - 0.0707 in 15-23 steps; the upper floor times out at 200
+    lengths = np.asarray(result.episode_lengths)
+    assert np.all((lengths[expected] >= 14) & (lengths[expected] <= 25))
+    assert np.all(lengths[~np.asarray(expected)] == 200)
+    assert result.mean_steps == pytest.approx(lengths[expected].mean())
+    # on the upper floor, walking right ends in the false target (2, 0.75): -100 each step spent there
+    assert result.false_target_rate == pytest.approx(1 - np.mean(expected))
+    assert result.rmse_per_step is None and result.mean_rmse is None
+
+
+def test_the_held_out_episodes_are_fixed_and_disjoint_from_training_seeds() -> None:
+    first = evaluate_pomdp(ScriptedAgent(), ENV_ID, n_episodes=6, batch_size=6)
+    again = evaluate_pomdp(ScriptedAgent(), ENV_ID, n_episodes=6, batch_size=4)
+    assert first.episode_lengths == again.episode_lengths  # the batch size does not change which episodes run
+    other = evaluate_pomdp(ScriptedAgent(), ENV_ID, n_episodes=6, seed_offset=0)
+    assert other.episode_lengths != first.episode_lengths
+
+
+def test_a_dualsmc_model_is_evaluated_through_predict_with_its_belief_rmse() -> None:
+    model = DualSMC(
+        "MlpPolicy",
+        ENV_ID,
+        n_particles=8,
+        top_m=2,
+        n_trajectories=2,
+        planning_horizon=1,
+        buffer_size=100,
+        seed=0,
+        policy_kwargs={"net_arch": [8], "lstm_hidden_size": 4, "lstm_layers": 1},
+    )
+    env_fn = lambda: gym.make(ENV_ID, max_episode_steps=10)  # noqa: E731
+    result = evaluate_pomdp(model, env_fn, n_episodes=3, deterministic=True)
+    assert result.n_episodes == 3 and result.deterministic
+    assert result.episode_lengths == [10, 10, 10]
+    assert result.rmse_per_step is not None and len(result.rmse_per_step) == 10
+    # an untrained filter's belief is about as far from the truth as the building is wide, never more
+    assert all(0.0 <= r <= np.hypot(2, 1) for r in result.rmse_per_step)
+    assert result.mean_rmse == pytest.approx(np.mean(result.rmse_per_step))
+
+
+def test_belief_mean_of_a_particle_state() -> None:
+    particles = np.array([[[0.0, 0.0], [1.0, 2.0]]])
+    log_weights = np.log(np.array([[0.25, 0.75]]))
+    np.testing.assert_allclose(belief_mean((particles, log_weights)), [[0.75, 1.5]])
+    assert belief_mean(None) is None
