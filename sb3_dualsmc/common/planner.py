@@ -113,14 +113,16 @@ class SMCPlanner:
             action, log_pi = policy(s_flat, belief_mean.reshape(flat, state_dim), generator)  # line 5
             a_flat = action.unsqueeze(1)
             q = value(s_flat, a_flat).view(n_envs, n, top_m)
-            next_states, reward = model(s_flat, a_flat, generator)  # line 6
             advantage = q - prev_q + prev_r - log_pi.view(n_envs, n, 1)  # eq. 3
             log_w = log_w + (w_tilde * advantage).sum(-1)  # line 8
-            states = next_states.view(n_envs, n, top_m, state_dim)
-            belief_mean = (w_tilde.unsqueeze(-1) * states).sum(2)  # line 7
             action = action.view(n_envs, n, -1)
             if first_action is None:
                 first_action = action
+            if i + 1 == self.horizon:
+                break  # the last step's successors would only feed a step that does not exist (recorded below)
+            next_states, reward = model(s_flat, a_flat, generator)  # line 6
+            states = next_states.view(n_envs, n, top_m, state_dim)
+            belief_mean = (w_tilde.unsqueeze(-1) * states).sum(2)  # line 7
             prev_q, prev_r = q, reward.view(n_envs, n, top_m)
             if record_trajectories:
                 path.append(states)
@@ -142,4 +144,6 @@ class SMCPlanner:
         else:
             chosen = th.multinomial(log_w.exp(), 1, generator=generator).squeeze(-1)  # line 15
         actions = first_action[th.arange(n_envs, device=mean.device), chosen]
+        if record_trajectories:  # after the draw, so that recording does not change the plan
+            path.append(model(s_flat, a_flat, generator)[0].view(n_envs, n, top_m, state_dim))
         return PlanResult(actions, first_action, log_w, th.stack(path, dim=2) if path else None, chosen)

@@ -171,6 +171,11 @@ class DualSMC(OffPolicyAlgorithm):
         self.state_space = state_space
         self.initial_state_space = initial_state_space
         self.n_degenerate_weights = 0
+        #: Set to True to keep the last ``predict`` call's plan (with every planning step's particles) in ``last_plan``
+        #: and its weighted belief in ``last_summary`` (for plots).
+        self.record_plans = False
+        self.last_plan: PlanResult | None = None
+        self.last_summary: BeliefSummary | None = None
         self._belief: Belief | None = None
         self._summary: BeliefSummary | None = None
         self._last_states: np.ndarray | None = None
@@ -298,7 +303,9 @@ class DualSMC(OffPolicyAlgorithm):
     def _value_fn(self, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
         return self.policy.critic.min_q(states, actions)
 
-    def _plan(self, summary: BeliefSummary, deterministic: bool, generator: th.Generator | None = None) -> PlanResult:
+    def _plan(
+        self, summary: BeliefSummary, deterministic: bool, generator: th.Generator | None = None, record: bool = False
+    ) -> PlanResult:
         return self.planner.plan(
             summary.mean,
             summary.top_states,
@@ -308,6 +315,7 @@ class DualSMC(OffPolicyAlgorithm):
             self._value_fn,
             deterministic=deterministic,
             generator=generator,
+            record_trajectories=record,
         )
 
     def _count_degenerate(self, summary: BeliefSummary) -> None:
@@ -595,7 +603,9 @@ class DualSMC(OffPolicyAlgorithm):
             obs_t = self._obs_tensor(obs)
             belief, summary = self.particle_filter.update(belief, obs_t)
             self._count_degenerate(summary)
-            plan = self._plan(summary, deterministic, generator)
+            plan = self._plan(summary, deterministic, generator, record=self.record_plans)
+            if self.record_plans:
+                self.last_plan, self.last_summary = plan, summary
             belief = self.particle_filter.resample(belief, obs_t, generator)
             belief = self.particle_filter.predict(belief, plan.actions, generator)
         actions = np.clip(
@@ -607,7 +617,8 @@ class DualSMC(OffPolicyAlgorithm):
 
     # --- saving ------------------------------------------------------------------------------------------------
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "particle_filter", "planner", "_belief", "_summary", "_last_states"]
+        acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "last_plan", "last_summary"]
+        return [*super()._excluded_save_params(), *acting]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts = ["policy", "policy.optimizer"]
