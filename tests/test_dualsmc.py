@@ -283,3 +283,32 @@ def test_an_env_without_a_state_space_or_with_discrete_actions_is_refused() -> N
 def test_invalid_hyperparameters_are_refused(overrides: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         tiny_model(**overrides)
+
+
+def test_a_frozen_network_passes_gradients_to_its_inputs_only() -> None:
+    from sb3_dualsmc.common.networks import frozen_call
+
+    net = th.nn.Sequential(th.nn.Linear(3, 4), th.nn.ReLU(), th.nn.Linear(4, 1))
+    x = th.randn(5, 3, requires_grad=True)
+    frozen_call(net, x).sum().backward()
+    assert x.grad is not None and x.grad.abs().sum() > 0
+    assert all(p.grad is None for p in net.parameters())
+    th.testing.assert_close(frozen_call(net, x), net(x))
+
+
+def test_one_gradient_step_trains_every_network_and_polyak_averages_the_target() -> None:
+    model = tiny_model(learning_starts=40)
+    model.learn(41)  # fills the buffer; one update has run
+    policy = model.policy
+    before = {name: p.detach().clone() for name, p in policy.named_parameters()}
+    target_before = [p.detach().clone() for p in policy.critic_target.parameters()]
+    model.train(1, 16)
+    for module_name in ("observation_model", "proposer", "transition_model", "critic", "actor"):
+        changed = [
+            not th.equal(p, before[name]) for name, p in policy.named_parameters() if name.startswith(module_name + ".")
+        ]
+        assert changed and all(changed), f"{module_name} was not (fully) updated"
+    tau = model.tau
+    pairs = zip(policy.critic_target.parameters(), target_before, policy.critic.parameters(), strict=True)
+    for p_new, p_target, p_critic in pairs:
+        th.testing.assert_close(p_new, (1 - tau) * p_target + tau * p_critic)

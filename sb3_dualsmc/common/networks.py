@@ -74,6 +74,13 @@ class SplitInputMLP(nn.Module):
         return self.rest(self.first_a(a).unsqueeze(1) + self.first_b(b))
 
 
+def frozen_call(module: nn.Module, *args: th.Tensor) -> th.Tensor:
+    """``module(*args)`` with its parameters detached: gradients reach the inputs only (a loss scored by a network
+    that it must not train)."""
+    params = {name: p.detach() for name, p in module.named_parameters()}
+    return th.func.functional_call(module, params, args)
+
+
 class StateNormalizer(nn.Module):
     """
     Affine map of a state space onto [-1, 1] per bounded dimension (unbounded dimensions pass unchanged).
@@ -162,14 +169,17 @@ class ObservationModel(nn.Module):
         )
         return out.squeeze(1), (h_new.transpose(0, 1), c_new.transpose(0, 1))
 
-    def logits(self, features: th.Tensor, states: th.Tensor) -> th.Tensor:
+    def logits(self, features: th.Tensor, states: th.Tensor, frozen: bool = False) -> th.Tensor:
         """
         Discriminator logits of states given their observation's feature.
 
         :param features: encoded observations, shape (B, hidden)
         :param states: states to score, shape (B, P, state_dim), each row paired with its own observation
+        :param frozen: detach the head's parameters (for the proposer's loss)
         :return: logits, shape (B, P)
         """
+        if frozen:
+            return frozen_call(self.head, features, self.normalizer(states)).squeeze(-1)
         return self.head(features, self.normalizer(states)).squeeze(-1)
 
 
@@ -310,9 +320,10 @@ class TwinCritic(nn.Module):
                 x = th.relu(x)
         return x.reshape(self.n_critics, *lead)
 
-    def min_q(self, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """Clipped double-Q estimate min_i Q_i(s, a), shape (...)."""
-        return self(states, actions).min(dim=0).values
+    def min_q(self, states: th.Tensor, actions: th.Tensor, frozen: bool = False) -> th.Tensor:
+        """Clipped double-Q estimate min_i Q_i(s, a), shape (...); ``frozen`` detaches the critics' parameters."""
+        q = frozen_call(self, states, actions) if frozen else self(states, actions)
+        return q.min(dim=0).values
 
 
 class BeliefActor(nn.Module):

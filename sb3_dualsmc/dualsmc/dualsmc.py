@@ -447,12 +447,15 @@ class DualSMC(OffPolicyAlgorithm):
             rewards, dones = data.rewards.squeeze(-1), data.dones.squeeze(-1)
             for opt in optimizers:
                 opt.zero_grad(set_to_none=True)
+            # Every loss below reaches only its own network's parameters (targets are detached, and where a loss is
+            # scored by another network, that network's parameters are frozen), so one backward pass of their sum
+            # gives exactly the gradients of separate passes.
 
             # Transition model T_ψ: Gaussian likelihood of s' − s, and its reward head (Algorithm 2, line 6).
             log_prob, predicted_reward = t_model.log_prob(data.states, data.actions, data.next_states)
             transition_loss = -log_prob.mean()
             reward_loss = F.smooth_l1_loss(predicted_reward, rewards)  # Huber: ±100 rewards must not swamp the NLL
-            (transition_loss + reward_loss).backward()
+            total_loss = transition_loss + reward_loss
 
             # Observation model Z_θ against proposer P_φ (eq. 2): Z scores the true state high and both the filter's
             # particles and the proposer's particles low, each paired with its own observation o_t; P fools Z.
@@ -467,21 +470,20 @@ class DualSMC(OffPolicyAlgorithm):
                 features, _ = z_model.encode(data.observations, (data.hidden_h, data.hidden_c))
                 candidates = [data.states.unsqueeze(1), particles]
                 if proposer is not None:
-                    candidates.append(proposer(data.observations, n_k))
+                    proposals = proposer(data.observations, n_k)
+                    candidates.append(proposals.detach())
                 logits = z_model.logits(features, th.cat(candidates, dim=1)).float()
+                if proposer is not None:  # P's loss is scored by Z with Z's parameters and features frozen
+                    fooled = z_model.logits(features.detach(), proposals, frozen=True).float()
             real, fake_filter = logits[:, 0], logits[:, 1 : 1 + n_k]
             z_loss = -(F.logsigmoid(real) + F.logsigmoid(-fake_filter).mean(-1))
             if proposer is not None:
-                fake_proposed = logits[:, 1 + n_k :]
-                z_loss = z_loss - F.logsigmoid(-fake_proposed).mean(-1)
-                z_loss = z_loss.mean()
-                proposer_loss = -F.logsigmoid(fake_proposed).mean()  # non-saturating generator loss
-                z_loss.backward(inputs=list(z_model.parameters()), retain_graph=True)
-                proposer_loss.backward(inputs=list(proposer.parameters()))
-                logs.setdefault("proposer_loss", []).append(proposer_loss.item())
-            else:
-                z_loss = z_loss.mean()
-                z_loss.backward()
+                z_loss = z_loss - F.logsigmoid(-logits[:, 1 + n_k :]).mean(-1)
+                proposer_loss = -F.logsigmoid(fooled).mean()  # non-saturating generator loss
+                total_loss = total_loss + proposer_loss
+                logs.setdefault("proposer_loss", []).append(float(proposer_loss.detach()))
+            z_loss = z_loss.mean()
+            total_loss = total_loss + z_loss
 
             # Critic Q_ω on the true state (SAC; the policy's next action comes from the next belief).
             ent_coef = self.log_ent_coef.detach().exp() if self.log_ent_coef is not None else self.ent_coef_tensor
@@ -491,17 +493,17 @@ class DualSMC(OffPolicyAlgorithm):
                 target_q = rewards + (1.0 - dones) * self.gamma * next_q
             current_q = policy.critic(data.states, data.actions)
             critic_loss = 0.5 * ((current_q - target_q.unsqueeze(0)) ** 2).mean(-1).sum()
-            critic_loss.backward()
 
-            # Policy π_ρ on the belief, scored by the critic on the true state.
+            # Policy π_ρ on the belief, scored by the critic (parameters frozen) on the true state.
             actions_pi, log_pi = policy.actor.sample(data.top_states, data.belief_mean)
-            actor_loss = (ent_coef * log_pi - policy.critic.min_q(data.states, actions_pi)).mean()
-            actor_loss.backward(inputs=list(policy.actor.parameters()))
+            actor_loss = (ent_coef * log_pi - policy.critic.min_q(data.states, actions_pi, frozen=True)).mean()
+            total_loss = total_loss + critic_loss + actor_loss
 
             if self.log_ent_coef is not None:
                 ent_coef_loss = -(self.log_ent_coef * (log_pi.detach() + self.target_entropy_value)).mean()
-                ent_coef_loss.backward()
-                logs.setdefault("ent_coef_loss", []).append(ent_coef_loss.item())
+                total_loss = total_loss + ent_coef_loss
+                logs.setdefault("ent_coef_loss", []).append(float(ent_coef_loss.detach()))
+            total_loss.backward()
 
             for opt in optimizers:
                 opt.step()

@@ -162,9 +162,12 @@ class DualSMCPolicy(BasePolicy):
         return data
 
     def set_training_mode(self, mode: bool) -> None:
+        if getattr(self, "_training_mode", None) == mode:
+            return  # module.train() walks every submodule: skip it when nothing changes (it runs every step)
         for module in self.trained_modules():
             module.train(mode)
         self.training = mode
+        self._training_mode = mode
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         raise NotImplementedError(
