@@ -2,8 +2,9 @@
 
 import gymnasium
 from dualsmc_envs.floor_positioning import MAX_EPISODE_STEPS, FloorPositioningEnv
+from dualsmc_envs.wrappers import FullyObserved
 
-__all__ = ["FloorPositioningEnv"]
+__all__ = ["FloorPositioningEnv", "FullyObserved"]
 
 if "FloorPositioning-v0" not in gymnasium.registry:
     gymnasium.register(

@@ -1,13 +1,26 @@
 """
-Command line of sb3_dualsmc.
+Command line of sb3_dualsmc (also installed as ``sb3-dualsmc``).
 
     python -m sb3_dualsmc demo [--timesteps N] [--episodes E] [--seed S]
+    python -m sb3_dualsmc train [--algo dualsmc] [--env FloorPositioning-v0] [-n STEPS] [--seed S] [-f logs] [...]
+    python -m sb3_dualsmc enjoy [--algo dualsmc] [--env FloorPositioning-v0] [-f logs] [--no-render] [...]
+    python -m sb3_dualsmc evaluate [--env FloorPositioning-v0] [--model PATH | -f logs [--load-best]] [--episodes 1000]
+    python -m sb3_dualsmc multi-seed [--n-seeds 5] [--episodes 1000] [train options ...]
+    python -m sb3_dualsmc check-configs
 
 ``demo`` trains DualSMC briefly on FloorPositioning-v0 with the paper's network and filter sizes, then evaluates it
 on held-out episodes and prints the success rate and the mean number of steps of successful episodes.
+
+``train`` and ``enjoy`` are the RL Zoo's own (``rl_zoo3.train``, ``rl_zoo3.enjoy``: same options, ``-h`` lists them)
+with DualSMC added to its algorithms (``--algo dualsmc``) and the package's ``zoo_configs/<algo>.yml`` as the default
+``--conf-file``; the zoo's algorithms (``sac``, ``ppo_lstm``, ...) run through the same commands. ``evaluate`` runs
+the held-out protocol (success rate, steps of successful episodes, false targets, filter RMSE) on a saved model, acting
+stochastically and deterministically. ``multi-seed`` trains S seeds of one configuration, evaluates each and prints
+mean ± std over the seeds. ``check-configs`` builds the model of every zoo_configs entry.
 """
 
 import argparse
+import os
 import sys
 import time
 
@@ -40,7 +53,56 @@ def demo(argv: list[str]) -> int:
     return 0
 
 
-COMMANDS = {"demo": demo}
+def _prog(command: str) -> str:
+    """The program name in usage and error lines: ``sb3-dualsmc train`` or ``python -m sb3_dualsmc train``."""
+    name = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    if name in ("", "__main__.py", "-m", "-c"):
+        name = "python -m sb3_dualsmc"
+    return f"{name} {command}"
+
+
+def train(argv: list[str]) -> int:
+    from sb3_dualsmc import zoo
+
+    zoo.train(argv, prog=_prog("train"))
+    return 0
+
+
+def enjoy(argv: list[str]) -> int:
+    from sb3_dualsmc import zoo
+
+    zoo.enjoy(argv, prog=_prog("enjoy"))
+    return 0
+
+
+def evaluate(argv: list[str]) -> int:
+    from sb3_dualsmc import zoo
+
+    zoo.evaluate(argv, prog=_prog("evaluate"))
+    return 0
+
+
+def multi_seed(argv: list[str]) -> int:
+    from sb3_dualsmc import zoo
+
+    zoo.multi_seed(argv, prog=_prog("multi-seed"))
+    return 0
+
+
+def check_configs(argv: list[str]) -> int:
+    from sb3_dualsmc import zoo
+
+    return zoo.check_configs_command(argv, prog=_prog("check-configs"))
+
+
+COMMANDS = {
+    "demo": demo,
+    "train": train,
+    "enjoy": enjoy,
+    "evaluate": evaluate,
+    "multi-seed": multi_seed,
+    "check-configs": check_configs,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -312,3 +312,26 @@ def test_one_gradient_step_trains_every_network_and_polyak_averages_the_target()
     pairs = zip(policy.critic_target.parameters(), target_before, policy.critic.parameters(), strict=True)
     for p_new, p_target, p_critic in pairs:
         th.testing.assert_close(p_new, (1 - tau) * p_target + tau * p_critic)
+
+
+def test_full_observation_plans_on_the_true_state_and_trains_no_filter() -> None:
+    from dualsmc_envs import FullyObserved
+
+    env = make_vec_env(ENV_ID, n_envs=1, seed=0, wrapper_class=FullyObserved)
+    model = tiny_model(env, full_observation=True)
+    z_before = [p.detach().clone() for p in model.policy.observation_model.parameters()]
+    model.learn(60)
+    buffer = model.replay_buffer
+    # the belief is the true state with certainty
+    np.testing.assert_allclose(buffer.belief_mean[:60], buffer.states[:60])
+    np.testing.assert_allclose(buffer.top_states[:60], np.repeat(buffer.states[:60, :, None], 2, axis=2))
+    np.testing.assert_allclose(buffer.particles[:60, :, 0], buffer.states[:60])
+    assert all(th.equal(a, b) for a, b in zip(z_before, model.policy.observation_model.parameters(), strict=True))
+    assert "train/observation_loss" not in model.logger.name_to_value
+    # predict plans from the observation itself
+    model.record_plans = True
+    obs = np.array([1.0, 0.3], dtype=np.float32)
+    model.predict(obs)
+    np.testing.assert_allclose(model.last_summary.mean.numpy(), [obs])
+    with pytest.raises(ValueError, match="FullyObserved"):
+        tiny_model(full_observation=True)

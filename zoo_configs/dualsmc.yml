@@ -1,4 +1,6 @@
 # DualSMC hyperparameters, RL-Zoo format (every key but the zoo's own goes to sb3_dualsmc.DualSMC).
+# `python -m sb3_dualsmc train --algo dualsmc --env <id>` reads this file by default; override a key with
+# `-params key:value`. `python -m sb3_dualsmc check-configs` builds every entry. One entry per registered domain.
 # Source: the paper's Table "Training hyper-parameters" (REFERENCE.md section 1); gamma, tau, buffer size and the
 # proposer share come from the authors' released code, where the paper is silent.
 

@@ -245,3 +245,57 @@ class ParticleFilter:
         """
         particles = self.transition(belief.particles, actions.unsqueeze(1), generator)
         return replace(belief, particles=particles, steps=belief.steps + 1)
+
+
+class ObservedStateFilter:
+    """
+    The "filter" of a fully observed environment: the observation is the true state, and the belief is that state
+    with certainty (the paper's full-observation sanity check: the true state given as the top-M particles).
+
+    It has :class:`ParticleFilter`'s interface, with one particle per environment: ``update`` sets it to the
+    observation; ``resample`` and ``predict`` only advance the step counter.
+
+    :param top_m: M, the number of copies of the state handed to the planner
+    :param state_dim: D
+    :param lstm_shape: (layers, hidden) of the (unused) LSTM state kept in the belief, for a uniform state format
+    """
+
+    n_particles = 1
+
+    def __init__(self, top_m: int, state_dim: int, lstm_shape: tuple[int, int]) -> None:
+        self.top_m = top_m
+        self.state_dim = state_dim
+        self.lstm_shape = lstm_shape
+
+    def initial_belief(self, n_envs: int, device: th.device, generator: th.Generator | None = None) -> Belief:
+        return Belief(
+            th.zeros(n_envs, 1, self.state_dim, device=device),
+            th.zeros(n_envs, 1, device=device),
+            (th.zeros(n_envs, *self.lstm_shape, device=device), th.zeros(n_envs, *self.lstm_shape, device=device)),
+            th.zeros(n_envs, dtype=th.long, device=device),
+        )
+
+    def reset(self, belief: Belief, mask: th.Tensor, generator: th.Generator | None = None) -> Belief:
+        return replace(belief, steps=th.where(mask, th.zeros_like(belief.steps), belief.steps))
+
+    def update(self, belief: Belief, obs: th.Tensor) -> tuple[Belief, BeliefSummary]:
+        particles = obs.unsqueeze(1)
+        belief = replace(belief, particles=particles, log_weights=th.zeros_like(belief.log_weights))
+        n = obs.shape[0]
+        summary = BeliefSummary(
+            particles=particles,
+            log_weights=belief.log_weights,
+            mean=obs,
+            top_states=particles.expand(-1, self.top_m, -1),
+            top_weights=th.full((n, self.top_m), 1.0 / self.top_m, device=obs.device),
+            hidden_in=belief.hidden,
+            ess=th.ones(n, device=obs.device),
+            degenerate=th.zeros(n, dtype=th.bool, device=obs.device),
+        )
+        return belief, summary
+
+    def resample(self, belief: Belief, obs: th.Tensor, generator: th.Generator | None = None) -> Belief:
+        return belief
+
+    def predict(self, belief: Belief, actions: th.Tensor, generator: th.Generator | None = None) -> Belief:
+        return replace(belief, steps=belief.steps + 1)

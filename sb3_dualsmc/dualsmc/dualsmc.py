@@ -14,7 +14,7 @@ from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
 from sb3_dualsmc.common.buffers import BeliefReplayBuffer
-from sb3_dualsmc.common.particle_filter import Belief, BeliefSummary, ParticleFilter, PriorSampler
+from sb3_dualsmc.common.particle_filter import Belief, BeliefSummary, ObservedStateFilter, ParticleFilter, PriorSampler
 from sb3_dualsmc.common.planner import PlanResult, SMCPlanner
 from sb3_dualsmc.dualsmc.policies import DualSMCPolicy, MlpPolicy
 
@@ -75,6 +75,8 @@ class DualSMC(OffPolicyAlgorithm):
         replacement keeps the loss unbiased and makes the update much cheaper.
     :param mixed_precision: run the discriminator's large batch (B × (1 + 2 × negatives) rows) under bfloat16
         autocast. ``"auto"``: on CUDA with bf16 support, and on CPUs with AMX (where it is 2-3× faster).
+    :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
+        plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
     :param ent_coef: entropy coefficient α: ``"auto"`` (learned, starting at 1.0), ``"auto_X"`` (learned from X),
         or a float (fixed)
     :param target_entropy: target entropy of the learned α (``"auto"``: −|A|)
@@ -117,6 +119,7 @@ class DualSMC(OffPolicyAlgorithm):
         resampling: str = "multinomial",
         discriminator_negatives: int | None = None,
         mixed_precision: bool | str = "auto",
+        full_observation: bool = False,
         ent_coef: str | float = "auto",
         target_entropy: str | float = "auto",
         state_space: spaces.Box | None = None,
@@ -166,6 +169,7 @@ class DualSMC(OffPolicyAlgorithm):
         self.resampling = resampling
         self.discriminator_negatives = discriminator_negatives
         self.mixed_precision = mixed_precision
+        self.full_observation = full_observation
         self.ent_coef = ent_coef
         self.target_entropy = target_entropy
         self.state_space = state_space
@@ -229,6 +233,12 @@ class DualSMC(OffPolicyAlgorithm):
 
     def _setup_model(self) -> None:
         self._validate_hyperparameters()
+        if self.full_observation and self.observation_space.shape != self.state_space.shape:
+            raise ValueError(
+                f"full_observation=True plans on the observation as the true state, but the observation has shape "
+                f"{self.observation_space.shape} and the state {self.state_space.shape}: wrap the env in "
+                "dualsmc_envs.FullyObserved"
+            )
         # Denormal floats (which the discriminator's tiny gradients produce) slow CPU matmuls down ~10×: flush them.
         th.set_flush_denormal(True)
         self._setup_lr_schedule()
@@ -237,6 +247,22 @@ class DualSMC(OffPolicyAlgorithm):
         self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **policy_kwargs)
         self.policy = self.policy.to(self.device)
         model = self.policy.observation_model
+        lstm_shape = (model.lstm_layers, model.lstm_hidden_size)
+        state_dim = self.state_space.shape[0]
+        if self.full_observation:
+            self.particle_filter: ParticleFilter | ObservedStateFilter = ObservedStateFilter(self.top_m, state_dim, lstm_shape)
+        else:
+            self.particle_filter = ParticleFilter(
+                observation_model=model,
+                proposer=self.policy.proposer,
+                transition=lambda s, a, g: self.policy.transition_model.sample(s, a, g)[0],
+                prior=PriorSampler(self.initial_state_space if self.initial_state_space is not None else self.state_space),
+                n_particles=self.n_particles,
+                resample_every=self.resample_every,
+                proposer_fraction=self.proposer_fraction,
+                top_m=self.top_m,
+                resampling=self.resampling,
+            )
         if self.replay_buffer is None:
             self.replay_buffer = BeliefReplayBuffer(
                 self.buffer_size,
@@ -244,24 +270,13 @@ class DualSMC(OffPolicyAlgorithm):
                 self.action_space,
                 device=self.device,
                 n_envs=self.n_envs,
-                state_dim=self.state_space.shape[0],
-                n_particles=self.n_particles,
+                state_dim=state_dim,
+                n_particles=self.particle_filter.n_particles,
                 top_m=self.top_m,
-                lstm_shape=(model.lstm_layers, model.lstm_hidden_size),
+                lstm_shape=lstm_shape,
                 **self.replay_buffer_kwargs,
             )
         self._convert_train_freq()
-        self.particle_filter = ParticleFilter(
-            observation_model=model,
-            proposer=self.policy.proposer,
-            transition=lambda s, a, g: self.policy.transition_model.sample(s, a, g)[0],
-            prior=PriorSampler(self.initial_state_space if self.initial_state_space is not None else self.state_space),
-            n_particles=self.n_particles,
-            resample_every=self.resample_every,
-            proposer_fraction=self.proposer_fraction,
-            top_m=self.top_m,
-            resampling=self.resampling,
-        )
         self.planner = SMCPlanner(self.n_trajectories, self.planning_horizon, self.planner_resample_every, self.resampling)
         self._setup_entropy()
         self._autocast_dtype = th.bfloat16 if self._use_mixed_precision() else None
@@ -365,7 +380,11 @@ class DualSMC(OffPolicyAlgorithm):
             assert self._summary is not None
             self.policy.set_training_mode(False)
             with th.inference_mode():
-                scaled_action = self._plan(self._summary, deterministic=False).actions.cpu().numpy()
+                plan = self._plan(self._summary, deterministic=False)
+            scaled_action = plan.actions.cpu().numpy()
+            # entropy (nats) of the planner's final trajectory weights: log N when uniform, 0 when one trajectory wins
+            entropy = -(plan.log_weights.exp() * plan.log_weights).nan_to_num(0.0).sum(-1)
+            self.logger.record_mean("planner/weight_entropy", float(entropy.mean()))
         if action_noise is not None:
             scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
         return self.policy.unscale_action(scaled_action), scaled_action
@@ -399,6 +418,13 @@ class DualSMC(OffPolicyAlgorithm):
             "filter/rmse", float(np.linalg.norm(summary.mean.cpu().numpy() - self._last_states, axis=-1).mean())
         )
         self.logger.record("filter/degenerate_weights", self.n_degenerate_weights)
+        n_proposed = getattr(filt, "n_proposed", 0)
+        started = self._belief.steps > 0  # resampled at least once: the last n_proposed slots descend from P
+        if n_proposed > 0 and bool(started.any()):
+            # the share of the weight that the proposer's particles (and their descendants) carry; (K − K')/K if Z
+            # finds them no better than the resampled ones
+            share = summary.log_weights[:, -n_proposed:].exp().sum(-1)
+            self.logger.record_mean("filter/proposer_weight_share", float(share[started].mean()))
 
         def np_(t: th.Tensor) -> np.ndarray:
             return t.cpu().numpy()
@@ -432,6 +458,37 @@ class DualSMC(OffPolicyAlgorithm):
         self._belief, self._summary = belief, next_summary
 
     # --- training ----------------------------------------------------------------------------------------------
+    def _filter_losses(self, data: Any, logs: dict[str, list[float]]) -> th.Tensor:
+        """
+        The adversarial filter's losses (eq. 2): Z scores the true state high and both the filter's particles and the
+        proposer's particles low, each paired with its own observation o_t; P fools Z (non-saturating). Returns their
+        sum (they train disjoint parameters: P's loss sees Z frozen, Z's loss sees P's particles detached).
+        """
+        z_model, proposer = self.policy.observation_model, self.policy.proposer
+        n_k = self.discriminator_negatives or self.n_particles
+        particles = data.particles
+        if n_k < self.n_particles:  # an unbiased subsample of the filter's particles, without replacement
+            keep = th.rand(particles.shape[:2], device=self.device).topk(n_k, dim=1).indices
+            particles = particles.gather(1, keep.unsqueeze(-1).expand(-1, -1, particles.shape[-1]))
+        with th.autocast(self.device.type, dtype=self._autocast_dtype or th.float32, enabled=self._autocast_dtype is not None):
+            features, _ = z_model.encode(data.observations, (data.hidden_h, data.hidden_c))
+            candidates = [data.states.unsqueeze(1), particles]
+            if proposer is not None:
+                proposals = proposer(data.observations, n_k)
+                candidates.append(proposals.detach())
+            logits = z_model.logits(features, th.cat(candidates, dim=1)).float()
+            if proposer is not None:  # P's loss is scored by Z with Z's parameters and features frozen
+                fooled = z_model.logits(features.detach(), proposals, frozen=True).float()
+        real, fake_filter = logits[:, 0], logits[:, 1 : 1 + n_k]
+        z_loss = -(F.logsigmoid(real) + F.logsigmoid(-fake_filter).mean(-1))
+        if proposer is not None:
+            z_loss = z_loss - F.logsigmoid(-logits[:, 1 + n_k :]).mean(-1)
+            proposer_loss = -F.logsigmoid(fooled).mean()  # non-saturating generator loss
+            logs.setdefault("proposer_loss", []).append(float(proposer_loss.detach()))
+        z_loss = z_loss.mean()
+        logs.setdefault("observation_loss", []).append(float(z_loss.detach()))
+        return z_loss + proposer_loss if proposer is not None else z_loss
+
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         policy = self.policy
         policy.set_training_mode(True)
@@ -439,7 +496,7 @@ class DualSMC(OffPolicyAlgorithm):
         if self.ent_coef_optimizer is not None:
             optimizers.append(self.ent_coef_optimizer)
         self._update_learning_rate(optimizers)
-        z_model, proposer, t_model = policy.observation_model, policy.proposer, policy.transition_model
+        t_model = policy.transition_model
         logs: dict[str, list[float]] = {}
 
         for _ in range(gradient_steps):
@@ -459,31 +516,8 @@ class DualSMC(OffPolicyAlgorithm):
 
             # Observation model Z_θ against proposer P_φ (eq. 2): Z scores the true state high and both the filter's
             # particles and the proposer's particles low, each paired with its own observation o_t; P fools Z.
-            n_k = self.discriminator_negatives or self.n_particles
-            particles = data.particles
-            if n_k < self.n_particles:  # an unbiased subsample of the filter's particles, without replacement
-                keep = th.rand(particles.shape[:2], device=self.device).topk(n_k, dim=1).indices
-                particles = particles.gather(1, keep.unsqueeze(-1).expand(-1, -1, particles.shape[-1]))
-            with th.autocast(
-                self.device.type, dtype=self._autocast_dtype or th.float32, enabled=self._autocast_dtype is not None
-            ):
-                features, _ = z_model.encode(data.observations, (data.hidden_h, data.hidden_c))
-                candidates = [data.states.unsqueeze(1), particles]
-                if proposer is not None:
-                    proposals = proposer(data.observations, n_k)
-                    candidates.append(proposals.detach())
-                logits = z_model.logits(features, th.cat(candidates, dim=1)).float()
-                if proposer is not None:  # P's loss is scored by Z with Z's parameters and features frozen
-                    fooled = z_model.logits(features.detach(), proposals, frozen=True).float()
-            real, fake_filter = logits[:, 0], logits[:, 1 : 1 + n_k]
-            z_loss = -(F.logsigmoid(real) + F.logsigmoid(-fake_filter).mean(-1))
-            if proposer is not None:
-                z_loss = z_loss - F.logsigmoid(-logits[:, 1 + n_k :]).mean(-1)
-                proposer_loss = -F.logsigmoid(fooled).mean()  # non-saturating generator loss
-                total_loss = total_loss + proposer_loss
-                logs.setdefault("proposer_loss", []).append(float(proposer_loss.detach()))
-            z_loss = z_loss.mean()
-            total_loss = total_loss + z_loss
+            if not self.full_observation:
+                total_loss = total_loss + self._filter_losses(data, logs)
 
             # Critic Q_ω on the true state (SAC; the policy's next action comes from the next belief).
             ent_coef = self.log_ent_coef.detach().exp() if self.log_ent_coef is not None else self.ent_coef_tensor
@@ -512,7 +546,6 @@ class DualSMC(OffPolicyAlgorithm):
             for name, value in (
                 ("transition_loss", transition_loss),
                 ("reward_loss", reward_loss),
-                ("observation_loss", z_loss),
                 ("critic_loss", critic_loss),
                 ("actor_loss", actor_loss),
                 ("ent_coef", ent_coef),
@@ -550,8 +583,8 @@ class DualSMC(OffPolicyAlgorithm):
         model = self.policy.observation_model
         d = self.state_space.shape[0]
         expected = [
-            ("particles", (n_envs, self.n_particles, d)),
-            ("log_weights", (n_envs, self.n_particles)),
+            ("particles", (n_envs, self.particle_filter.n_particles, d)),
+            ("log_weights", (n_envs, self.particle_filter.n_particles)),
             ("lstm_h", (n_envs, model.lstm_layers, model.lstm_hidden_size)),
             ("lstm_c", (n_envs, model.lstm_layers, model.lstm_hidden_size)),
             ("steps", (n_envs,)),

@@ -1,0 +1,20 @@
+# RecurrentPPO (sb3-contrib, the zoo's `ppo_lstm`) baseline on the DualSMC domains, RL-Zoo format (every key but the
+# zoo's own goes to RecurrentPPO). `python -m sb3_dualsmc train --algo ppo_lstm --env <id>` reads this file by default
+# for the ids it lists. An LSTM over the observations stands in for a belief: the paper's "LSTM filter" baseline
+# without the planner. gamma follows DualSMC's (REFERENCE.md section 1); the LSTM width is that of DualSMC's observation
+# model (paper's Table "Network details"); the PPO settings are the zoo's usual continuous-control ones.
+
+FloorPositioning-v0:
+  n_timesteps: !!float 1e6
+  policy: "MlpLstmPolicy"
+  n_envs: 8
+  n_steps: 256
+  batch_size: 256
+  n_epochs: 10
+  learning_rate: !!float 3e-4
+  gamma: 0.95
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(net_arch=[256, 256], lstm_hidden_size=128, n_lstm_layers=1, enable_critic_lstm=True)"

@@ -1,0 +1,20 @@
+# SAC (stable-baselines3) baseline on the DualSMC domains, RL-Zoo format (every key but the zoo's own goes to SAC).
+# `python -m sb3_dualsmc train --algo sac --env <id>` reads this file by default for the ids it lists.
+# SAC acts on the current observation alone (no memory, no belief): on FloorPositioning-v0 it cannot tell the floors
+# apart in the ambiguous middle band, which is what the POMDP methods are measured against. The optimisation
+# settings follow DualSMC's column A (paper's Table "Training hyper-parameters", REFERENCE.md section 1: learning
+# rate 1e-3, batch 64) and the released code's gamma, tau and replay size, so that only the agent differs.
+
+FloorPositioning-v0:
+  n_timesteps: !!float 1e6
+  policy: "MlpPolicy"
+  learning_rate: !!float 1e-3
+  batch_size: 64
+  buffer_size: 100000
+  learning_starts: 1000
+  gamma: 0.95
+  tau: 0.005
+  train_freq: 1
+  gradient_steps: 1
+  ent_coef: "auto"
+  policy_kwargs: "dict(net_arch=[256, 256])"   # the width of DualSMC's critic and policy (paper's Table "Network details")
