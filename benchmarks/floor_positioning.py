@@ -68,16 +68,25 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=50)
     parser.add_argument("--final-episodes", type=int, default=1000)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--full-observation", action="store_true", help="observe the true state (FullyObserved)")
     parser.add_argument("--kwargs", default="{}", help="DualSMC arguments overriding the zoo config, as JSON")
     parser.add_argument("--out", default=None, help="curve JSON (default benchmarks/results/floor_positioning_seed<S>.json)")
     args = parser.parse_args()
     if args.threads:
         th.set_num_threads(args.threads)
 
+    import gymnasium as gym
+    from dualsmc_envs import FullyObserved
     from stable_baselines3.common.env_util import make_vec_env
 
     from sb3_dualsmc import DualSMC
     from sb3_dualsmc.common.evaluation import evaluate_pomdp
+
+    wrapper = FullyObserved if args.full_observation else None
+
+    def make_env():
+        env = gym.make(args.env)
+        return wrapper(env) if wrapper else env
 
     run_dir = Path(args.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -85,14 +94,18 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     ckpt, buffer_path, curve_path = run_dir / "model.zip", run_dir / "replay_buffer.pkl", run_dir / "curve.json"
     hyperparameters = {**load_hyperparameters(args.env), **json.loads(args.kwargs)}
+    if args.full_observation:
+        hyperparameters["full_observation"] = True
 
     if ckpt.exists():
-        model = DualSMC.load(ckpt, env=make_vec_env(args.env, n_envs=1, seed=args.seed + model_resumes(run_dir)))
+        env = make_vec_env(args.env, n_envs=1, seed=args.seed + model_resumes(run_dir), wrapper_class=wrapper)
+        model = DualSMC.load(ckpt, env=env)
         model.load_replay_buffer(buffer_path)
         record = json.loads(curve_path.read_text())
         print(f"resumed at {model.num_timesteps} steps from {ckpt}")
     else:
-        model = DualSMC("MlpPolicy", args.env, seed=args.seed, verbose=0, **hyperparameters)
+        env = make_vec_env(args.env, n_envs=1, seed=args.seed, wrapper_class=wrapper)
+        model = DualSMC("MlpPolicy", env, seed=args.seed, verbose=0, **hyperparameters)
         record = {"env": args.env, "seed": args.seed, "hyperparameters": hyperparameters, "curve": []}
     train_seconds = record["curve"][-1]["train_seconds"] if record["curve"] else 0.0
 
@@ -102,7 +115,7 @@ def main() -> None:
         model.learn(steps, reset_num_timesteps=False, log_interval=10**9)
         chunk_seconds = time.perf_counter() - start
         train_seconds += chunk_seconds
-        result = evaluate_pomdp(model, args.env, n_episodes=args.eval_episodes)
+        result = evaluate_pomdp(model, make_env, n_episodes=args.eval_episodes)
         point = {
             "env_steps": int(model.num_timesteps),
             "episodes": int(model._episode_num),
@@ -124,7 +137,7 @@ def main() -> None:
     if record.get("final", {}).get("env_steps") != model.num_timesteps:
         finals: dict = {"env_steps": int(model.num_timesteps), "train_seconds": round(train_seconds, 1)}
         for deterministic in (False, True):
-            result = evaluate_pomdp(model, args.env, n_episodes=args.final_episodes, deterministic=deterministic)
+            result = evaluate_pomdp(model, make_env, n_episodes=args.final_episodes, deterministic=deterministic)
             finals["deterministic" if deterministic else "stochastic"] = {
                 k: v for k, v in result.to_dict().items() if k not in ("episode_lengths", "episode_successes")
             }

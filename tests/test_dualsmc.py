@@ -277,6 +277,7 @@ def test_an_env_without_a_state_space_or_with_discrete_actions_is_refused() -> N
         ({"n_particles": 0}, "n_particles"),
         ({"resample_every": 0}, "resample_every"),
         ({"resampling": "stratified-ish"}, "resampling"),
+        ({"planner_entropy_coef": -1.0}, "planner_entropy_coef"),
         ({"policy_kwargs": {"net_arch": {"critc": [8]}}}, "net_arch"),
     ],
 )
@@ -335,3 +336,15 @@ def test_full_observation_plans_on_the_true_state_and_trains_no_filter() -> None
     np.testing.assert_allclose(model.last_summary.mean.numpy(), [obs])
     with pytest.raises(ValueError, match="FullyObserved"):
         tiny_model(full_observation=True)
+
+
+@pytest.mark.parametrize(("setting", "expected"), [("auto", None), (1.0, 1.0), (0.0, 0.0)])
+def test_the_planner_weighs_log_pi_by_the_learned_entropy_coefficient(monkeypatch, setting, expected) -> None:
+    model = tiny_model(planner_entropy_coef=setting)
+    with th.no_grad():
+        model.log_ent_coef.fill_(np.log(0.03))
+    seen = []
+    plan = model.planner.plan
+    monkeypatch.setattr(model.planner, "plan", lambda *a, **kw: seen.append(float(kw["entropy_coef"])) or plan(*a, **kw))
+    model.predict(np.zeros(4, dtype=np.float32))
+    assert seen == [pytest.approx(0.03 if expected is None else expected)]

@@ -367,3 +367,15 @@ def test_planning_weights_follow_the_fixed_filter_weights_of_the_particles():
     assert right.actions[0, 0].item() == 0.5 and left.actions[0, 0].item() == -0.5
     # Σ_m w̃_m A^m: (0.8 − 0.2) × 10 × (0.5 − (−0.5)) = 6
     th.testing.assert_close(right.log_weights[0, 1] - right.log_weights[0, 0], th.tensor(6.0))
+
+
+@pytest.mark.parametrize("alpha", [0.0, 0.01, 0.5])
+def test_the_minus_log_pi_bonus_is_weighted_by_the_entropy_coefficient(alpha):
+    # A = TD − α log π: with the soft critic's temperature α, the bonus of the less likely action is α × 2
+    planner = SMCPlanner(n_trajectories=2, horizon=1, resample_every=2)
+    mean, top_states, top_weights = root(2, 1)
+    different = FixedActionPolicy([[0.1, 0.0], [0.2, 0.0]], log_pi=[0.0, -2.0])
+    result = planner.plan(
+        mean, top_states, top_weights, different, add_action, constant_q, generator=gen(0), entropy_coef=alpha
+    )
+    th.testing.assert_close(result.log_weights[:, 1] - result.log_weights[:, 0], th.full((2,), 2.0 * alpha))

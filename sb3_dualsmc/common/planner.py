@@ -83,6 +83,7 @@ class SMCPlanner:
         deterministic: bool = False,
         generator: th.Generator | None = None,
         record_trajectories: bool = False,
+        entropy_coef: float | th.Tensor = 1.0,
     ) -> PlanResult:
         """
         :param mean: the belief mean, (E, D)
@@ -94,6 +95,8 @@ class SMCPlanner:
         :param deterministic: execute the highest-weight trajectory instead of drawing one
         :param generator: source of all randomness (the global RNG when None)
         :param record_trajectories: keep every planning step's particle states (for plots); off when acting
+        :param entropy_coef: α, the weight of −log π in the advantage: A = TD − α log π. Eq. 3 writes α = 1; with a
+            critic trained at the entropy temperature α (SAC), α is the scale that makes −log π commensurate with Q
         """
         n_envs, top_m, state_dim = top_states.shape
         n = self.n_trajectories
@@ -113,7 +116,7 @@ class SMCPlanner:
             action, log_pi = policy(s_flat, belief_mean.reshape(flat, state_dim), generator)  # line 5
             a_flat = action.unsqueeze(1)
             q = value(s_flat, a_flat).view(n_envs, n, top_m)
-            advantage = q - prev_q + prev_r - log_pi.view(n_envs, n, 1)  # eq. 3
+            advantage = q - prev_q + prev_r - entropy_coef * log_pi.view(n_envs, n, 1)  # eq. 3
             log_w = log_w + (w_tilde * advantage).sum(-1)  # line 8
             action = action.view(n_envs, n, -1)
             if first_action is None:

@@ -77,6 +77,10 @@ class DualSMC(OffPolicyAlgorithm):
         autocast. ``"auto"``: on CUDA with bf16 support, and on CPUs with AMX (where it is 2-3× faster).
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
+    :param planner_entropy_coef: the weight α of −log π in the planner's advantage (eq. 3: A = TD − α log π).
+        ``"auto"``: the learned entropy coefficient, the temperature of the soft critic that the planner uses (with
+        a critic in reward units and α → 0.01, α = 1 lets −log π outweigh Q until rewards are found, and the
+        planner executes maximally random actions: a random walk); a float fixes it (1.0: eq. 3 as written)
     :param ent_coef: entropy coefficient α: ``"auto"`` (learned, starting at 1.0), ``"auto_X"`` (learned from X),
         or a float (fixed)
     :param target_entropy: target entropy of the learned α (``"auto"``: −|A|)
@@ -120,6 +124,7 @@ class DualSMC(OffPolicyAlgorithm):
         discriminator_negatives: int | None = None,
         mixed_precision: bool | str = "auto",
         full_observation: bool = False,
+        planner_entropy_coef: str | float = "auto",
         ent_coef: str | float = "auto",
         target_entropy: str | float = "auto",
         state_space: spaces.Box | None = None,
@@ -170,6 +175,7 @@ class DualSMC(OffPolicyAlgorithm):
         self.discriminator_negatives = discriminator_negatives
         self.mixed_precision = mixed_precision
         self.full_observation = full_observation
+        self.planner_entropy_coef = planner_entropy_coef
         self.ent_coef = ent_coef
         self.target_entropy = target_entropy
         self.state_space = state_space
@@ -223,6 +229,10 @@ class DualSMC(OffPolicyAlgorithm):
             raise ValueError(
                 f"discriminator_negatives must be None or an integer in [1, K={self.n_particles}], got {negatives!r}"
             )
+        if self.planner_entropy_coef != "auto" and not (
+            isinstance(self.planner_entropy_coef, int | float) and self.planner_entropy_coef >= 0
+        ):
+            raise ValueError(f"planner_entropy_coef must be 'auto' or a float >= 0, got {self.planner_entropy_coef!r}")
         if self.mixed_precision not in (True, False, "auto"):
             raise ValueError(f"mixed_precision must be True, False or 'auto', got {self.mixed_precision!r}")
         if not 0.0 <= float(self.proposer_fraction) <= 1.0:
@@ -331,7 +341,13 @@ class DualSMC(OffPolicyAlgorithm):
             deterministic=deterministic,
             generator=generator,
             record_trajectories=record,
+            entropy_coef=self._planner_alpha(),
         )
+
+    def _planner_alpha(self) -> float | th.Tensor:
+        if self.planner_entropy_coef != "auto":
+            return float(self.planner_entropy_coef)
+        return self.log_ent_coef.detach().exp() if self.log_ent_coef is not None else self.ent_coef_tensor
 
     def _count_degenerate(self, summary: BeliefSummary) -> None:
         n = int(summary.degenerate.sum())
