@@ -126,6 +126,10 @@ class ParticleFilter:
     :param proposer_fraction: (K − K') / K, the share of particles proposed at each resampling
     :param top_m: M, the number of highest-weight particles handed to the planner
     :param resampling: the scheme that draws the K' kept particles (see :mod:`sb3_dualsmc.common.resampling`)
+    :param resample_threshold: adaptive resampling: resample when the effective sample size falls below
+        ``resample_threshold × K`` (in (0, 1]), instead of on the ``resample_every`` schedule (None)
+    :param proposer_decay: the proposed share decays exponentially with the filter step t of the episode:
+        K − K' = round(proposer_fraction × K × proposer_decay^t) (1.0: constant, the default)
     """
 
     def __init__(
@@ -139,6 +143,8 @@ class ParticleFilter:
         proposer_fraction: float = 0.3,
         top_m: int = 3,
         resampling: str = "multinomial",
+        resample_threshold: float | None = None,
+        proposer_decay: float = 1.0,
     ) -> None:
         if n_particles < 1:
             raise ValueError(f"n_particles (K) must be >= 1, got {n_particles}")
@@ -150,6 +156,12 @@ class ParticleFilter:
             raise ValueError(f"top_m (M) must lie in [1, n_particles={n_particles}], got {top_m}")
         if resampling not in rs.SCHEMES:
             raise ValueError(f"Unknown resampling scheme {resampling!r}, choose one of {sorted(rs.SCHEMES)}")
+        if resample_threshold is not None and not 0.0 < resample_threshold <= 1.0:
+            raise ValueError(f"resample_threshold must lie in (0, 1] (a share of K), got {resample_threshold}")
+        if not 0.0 < proposer_decay <= 1.0:
+            raise ValueError(f"proposer_decay must lie in (0, 1], got {proposer_decay}")
+        self.resample_threshold = resample_threshold
+        self.proposer_decay = proposer_decay
         self.observation_model = observation_model
         self.proposer = proposer
         self.transition = transition
@@ -212,30 +224,53 @@ class ParticleFilter:
 
     def resample(self, belief: Belief, obs: th.Tensor, generator: th.Generator | None = None) -> Belief:
         """
-        Algorithm 1, lines 9-11, for the environments whose schedule is due: K' particles drawn by weight and K − K'
-        proposed by P_φ(o_t, ε); all weights uniform afterwards.
+        Algorithm 1, lines 9-11, for the environments whose resampling is due (:meth:`is_due`): K' particles drawn by
+        weight and K − K' proposed by P_φ(o_t, ε); all weights uniform afterwards.
 
         :param belief: the weighted belief at time t
         :param obs: o_t, shape (E, obs_dim), for the proposer
         """
-        due = belief.steps % self.resample_every == 0
+        due = self.is_due(belief)
         if not bool(due.any()):
             return belief
-        n_kept = self.n_particles - self.n_proposed
-        parts = []
-        if n_kept > 0:
-            ancestors = self.resample_scheme(belief.log_weights.exp(), n_kept, generator)
-            parts.append(belief.particles.gather(1, ancestors.unsqueeze(-1).expand(-1, -1, belief.particles.shape[-1])))
-        if self.n_proposed > 0:
+        weights, dim = belief.log_weights.exp(), belief.particles.shape[-1]
+        if self.proposer_decay == 1.0 or self.n_proposed == 0:  # constant share: K' drawn by weight, K − K' proposed
+            n_kept = self.n_particles - self.n_proposed
+            parts = []
+            if n_kept > 0:
+                ancestors = self.resample_scheme(weights, n_kept, generator)
+                parts.append(belief.particles.gather(1, ancestors.unsqueeze(-1).expand(-1, -1, dim)))
+            if self.n_proposed > 0:
+                assert self.proposer is not None
+                parts.append(self.proposer(obs, self.n_proposed, generator))
+            particles = th.cat(parts, dim=1) if len(parts) > 1 else parts[0]
+        else:  # decaying share: K − K'_e differs per environment; slots j >= K'_e take proposals
             assert self.proposer is not None
-            parts.append(self.proposer(obs, self.n_proposed, generator))
-        particles = th.cat(parts, dim=1) if len(parts) > 1 else parts[0]
+            n_proposed = th.round(self.n_proposed * self.proposer_decay ** belief.steps.double()).long()
+            n_kept = (self.n_particles - n_proposed).unsqueeze(-1)  # (E, 1)
+            ancestors = self.resample_scheme(weights, self.n_particles, generator)
+            # a random order, so that the first K'_e of the K draws are an unbiased subsample (systematic draws are
+            # sorted along the CDF)
+            order = th.rand(ancestors.shape, device=ancestors.device, generator=generator).argsort(dim=1)
+            ancestors = ancestors.gather(1, order)
+            kept = belief.particles.gather(1, ancestors.unsqueeze(-1).expand(-1, -1, dim))
+            proposals = self.proposer(obs, self.n_proposed, generator)
+            slot = th.arange(self.n_particles, device=ancestors.device).unsqueeze(0)
+            which = (slot - n_kept).clamp(0, self.n_proposed - 1)
+            proposed = proposals.gather(1, which.unsqueeze(-1).expand(-1, -1, dim))
+            particles = th.where((slot >= n_kept).unsqueeze(-1), proposed, kept)
         uniform = th.full_like(belief.log_weights, -float(np.log(self.n_particles)))
         return replace(
             belief,
             particles=th.where(due.view(-1, 1, 1), particles, belief.particles),
             log_weights=th.where(due.view(-1, 1), uniform, belief.log_weights),
         )
+
+    def is_due(self, belief: Belief) -> th.Tensor:
+        """(E,) booleans: the environments whose resampling is due, by schedule or (adaptive) by ESS."""
+        if self.resample_threshold is not None:
+            return rs.effective_sample_size(belief.log_weights) < self.resample_threshold * self.n_particles
+        return belief.steps % self.resample_every == 0
 
     def predict(self, belief: Belief, actions: th.Tensor, generator: th.Generator | None = None) -> Belief:
         """

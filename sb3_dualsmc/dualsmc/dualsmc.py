@@ -1,5 +1,6 @@
 """DualSMC: the algorithm class that wires the particle filter, the planner and the networks to SB3."""
 
+import math
 from dataclasses import fields, is_dataclass
 from typing import Any, ClassVar, TypeVar
 
@@ -16,9 +17,13 @@ from torch.nn import functional as F
 from sb3_dualsmc.common.buffers import BeliefReplayBuffer
 from sb3_dualsmc.common.particle_filter import Belief, BeliefSummary, ObservedStateFilter, ParticleFilter, PriorSampler
 from sb3_dualsmc.common.planner import PlanResult, SMCPlanner
+from sb3_dualsmc.common.resampling import normalize_log_weights
 from sb3_dualsmc.dualsmc.policies import DualSMCPolicy, MlpPolicy
 
 SelfDualSMC = TypeVar("SelfDualSMC", bound="DualSMC")
+
+PROPOSER_LOSSES = ("adversarial", "l2", "density", "none")
+PLANNERS = ("dualsmc", "smcp", "pi_smcp")
 
 #: Seed of the private generator that makes ``predict(..., deterministic=True)`` a function of (obs, state).
 DETERMINISTIC_SEED = 0
@@ -70,6 +75,19 @@ class DualSMC(OffPolicyAlgorithm):
     :param planning_horizon: H, planning steps per trajectory
     :param planner_resample_every: resample the planning trajectories every ``planner_resample_every`` planning steps
     :param resampling: the resampling scheme of the filter and the planner (``"multinomial"`` or ``"systematic"``)
+    :param resample_threshold: adaptive resampling: resample when the ESS falls below ``resample_threshold × K``
+        instead of every ``resample_every`` steps (None: the paper's fixed schedule)
+    :param proposer_decay: the proposed share decays as proposer_fraction × proposer_decay^t over the episode's
+        filter steps t (1.0: constant; the paper mentions both)
+    :param proposer_loss: how the proposer P is trained: ``"adversarial"`` (fool Z, the paper's method), ``"l2"``
+        (regress the proposals to the true state), ``"density"`` (DPF-style: maximise the likelihood of the true state
+        under a Gaussian mixture of the proposals) or ``"none"`` (no proposer: all K particles are resampled)
+    :param density_bandwidth: the mixture's kernel std for ``proposer_loss="density"``, in normalised state units
+        (the state space mapped to [-1, 1])
+    :param planner: ``"dualsmc"`` (DualSMC-P on the top-M particles and the mean, Algorithm 2), ``"smcp"`` (SMCP on
+        the top-1 particle: π and the planner see the most likely particle as the state) or ``"pi_smcp"``
+        (particle-independent SMCP, Appendix A: N trajectories from each of the top-M particles, each planned as if
+        that particle were the state; one of the M·N is drawn by particle weight × trajectory weight)
     :param discriminator_negatives: how many of the filter's K particles, and how many proposals, each transition
         contributes to Z's loss as negatives (None: all K and K proposals, as the paper). A uniform subsample without
         replacement keeps the loss unbiased and makes the update much cheaper.
@@ -121,6 +139,11 @@ class DualSMC(OffPolicyAlgorithm):
         planning_horizon: int = 10,
         planner_resample_every: int = 3,
         resampling: str = "multinomial",
+        resample_threshold: float | None = None,
+        proposer_decay: float = 1.0,
+        proposer_loss: str = "adversarial",
+        density_bandwidth: float = 0.1,
+        planner: str = "dualsmc",
         discriminator_negatives: int | None = None,
         mixed_precision: bool | str = "auto",
         full_observation: bool = False,
@@ -172,6 +195,11 @@ class DualSMC(OffPolicyAlgorithm):
         self.planning_horizon = planning_horizon
         self.planner_resample_every = planner_resample_every
         self.resampling = resampling
+        self.resample_threshold = resample_threshold
+        self.proposer_decay = proposer_decay
+        self.proposer_loss = proposer_loss
+        self.density_bandwidth = density_bandwidth
+        self.planner_type = planner
         self.discriminator_negatives = discriminator_negatives
         self.mixed_precision = mixed_precision
         self.full_observation = full_observation
@@ -229,6 +257,12 @@ class DualSMC(OffPolicyAlgorithm):
             raise ValueError(
                 f"discriminator_negatives must be None or an integer in [1, K={self.n_particles}], got {negatives!r}"
             )
+        if self.proposer_loss not in PROPOSER_LOSSES:
+            raise ValueError(f"proposer_loss must be one of {PROPOSER_LOSSES}, got {self.proposer_loss!r}")
+        if self.planner_type not in PLANNERS:
+            raise ValueError(f"planner must be one of {PLANNERS}, got {self.planner_type!r}")
+        if not self.density_bandwidth > 0:
+            raise ValueError(f"density_bandwidth must be > 0, got {self.density_bandwidth}")
         if self.planner_entropy_coef != "auto" and not (
             isinstance(self.planner_entropy_coef, int | float) and self.planner_entropy_coef >= 0
         ):
@@ -254,6 +288,8 @@ class DualSMC(OffPolicyAlgorithm):
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         policy_kwargs = {"state_space": self.state_space, "top_m": self.top_m, **self.policy_kwargs}
+        if self.proposer_loss == "none":
+            policy_kwargs["use_proposer"] = False
         self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **policy_kwargs)
         self.policy = self.policy.to(self.device)
         model = self.policy.observation_model
@@ -272,6 +308,8 @@ class DualSMC(OffPolicyAlgorithm):
                 proposer_fraction=self.proposer_fraction,
                 top_m=self.top_m,
                 resampling=self.resampling,
+                resample_threshold=self.resample_threshold,
+                proposer_decay=self.proposer_decay,
             )
         if self.replay_buffer is None:
             self.replay_buffer = BeliefReplayBuffer(
@@ -328,21 +366,50 @@ class DualSMC(OffPolicyAlgorithm):
     def _value_fn(self, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
         return self.policy.critic.min_q(states, actions)
 
+    def _belief_input(self, mean: th.Tensor, top_states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """What π and the planner see of a belief: the mean and the top-M particles (DualSMC), or, for the SMCP
+        variants, the top-1 particle as if it were the state (repeated M times, so π keeps one input size)."""
+        if self.planner_type == "dualsmc":
+            return mean, top_states
+        top1 = top_states[..., :1, :]
+        return top1.squeeze(-2), top1.expand_as(top_states)
+
     def _plan(
         self, summary: BeliefSummary, deterministic: bool, generator: th.Generator | None = None, record: bool = False
     ) -> PlanResult:
-        return self.planner.plan(
-            summary.mean,
-            summary.top_states,
-            summary.top_weights,
-            self._policy_fn,
-            self._model_fn,
-            self._value_fn,
-            deterministic=deterministic,
-            generator=generator,
-            record_trajectories=record,
-            entropy_coef=self._planner_alpha(),
+        kwargs = {
+            "policy": self._policy_fn,
+            "model": self._model_fn,
+            "value": self._value_fn,
+            "deterministic": deterministic,
+            "generator": generator,
+            "record_trajectories": record,
+            "entropy_coef": self._planner_alpha(),
+        }
+        if self.planner_type != "pi_smcp":
+            mean, top_states = self._belief_input(summary.mean, summary.top_states)
+            top_weights = summary.top_weights if self.planner_type == "dualsmc" else th.ones_like(summary.top_weights)
+            return self.planner.plan(mean, top_states, top_weights, **kwargs)
+        # PI-SMCP (Appendix A): each of the M particles is the root of N trajectories planned as if it were the state
+        n_envs, top_m, dim = summary.top_states.shape
+        roots = summary.top_states.reshape(n_envs * top_m, 1, dim)
+        kwargs["deterministic"] = True  # the draw happens below, over all M·N trajectories
+        result = self.planner.plan(
+            roots[:, 0], roots.expand(-1, top_m, -1), th.ones(n_envs * top_m, top_m, device=self.device), **kwargs
         )
+        n = self.planner.n_trajectories
+        particle_log_w = th.log(summary.top_weights / summary.top_weights.sum(-1, keepdim=True)).unsqueeze(-1)
+        log_w, _ = normalize_log_weights((result.log_weights.view(n_envs, top_m, n) + particle_log_w).view(n_envs, -1))
+        if deterministic:
+            chosen = log_w.argmax(-1)
+        else:
+            chosen = th.multinomial(log_w.exp(), 1, generator=generator).squeeze(-1)
+        first_actions = result.first_actions.reshape(n_envs, top_m * n, -1)
+        trajectories = None
+        if result.trajectories is not None:
+            trajectories = result.trajectories.reshape(n_envs, top_m * n, *result.trajectories.shape[2:])
+        actions = first_actions[th.arange(n_envs, device=self.device), chosen]
+        return PlanResult(actions, first_actions, log_w, trajectories, chosen)
 
     def _planner_alpha(self) -> float | th.Tensor:
         if self.planner_entropy_coef != "auto":
@@ -493,13 +560,22 @@ class DualSMC(OffPolicyAlgorithm):
                 proposals = proposer(data.observations, n_k)
                 candidates.append(proposals.detach())
             logits = z_model.logits(features, th.cat(candidates, dim=1)).float()
-            if proposer is not None:  # P's loss is scored by Z with Z's parameters and features frozen
+            if proposer is not None and self.proposer_loss == "adversarial":  # scored by Z, parameters frozen
                 fooled = z_model.logits(features.detach(), proposals, frozen=True).float()
         real, fake_filter = logits[:, 0], logits[:, 1 : 1 + n_k]
         z_loss = -(F.logsigmoid(real) + F.logsigmoid(-fake_filter).mean(-1))
         if proposer is not None:
             z_loss = z_loss - F.logsigmoid(-logits[:, 1 + n_k :]).mean(-1)
-            proposer_loss = -F.logsigmoid(fooled).mean()  # non-saturating generator loss
+            normalize = self.policy.normalizer
+            if self.proposer_loss == "adversarial":
+                proposer_loss = -F.logsigmoid(fooled).mean()  # non-saturating generator loss
+            elif self.proposer_loss == "l2":  # regressive PF: the proposals regress to the true state
+                proposer_loss = (normalize(proposals.float()) - normalize(data.states).unsqueeze(1)).pow(2).sum(-1).mean()
+            else:  # density: −log of the true state's likelihood under the proposals' Gaussian mixture (DPF)
+                sq = (normalize(proposals.float()) - normalize(data.states).unsqueeze(1)).pow(2).sum(-1)
+                h, d = self.density_bandwidth, proposals.shape[-1]
+                log_kernel = -0.5 * sq / h**2 - d * math.log(h) - 0.5 * d * math.log(2 * math.pi)
+                proposer_loss = -(th.logsumexp(log_kernel, dim=1) - math.log(n_k)).mean()
             logs.setdefault("proposer_loss", []).append(float(proposer_loss.detach()))
         z_loss = z_loss.mean()
         logs.setdefault("observation_loss", []).append(float(z_loss.detach()))
@@ -538,14 +614,16 @@ class DualSMC(OffPolicyAlgorithm):
             # Critic Q_ω on the true state (SAC; the policy's next action comes from the next belief).
             ent_coef = self.log_ent_coef.detach().exp() if self.log_ent_coef is not None else self.ent_coef_tensor
             with th.no_grad():
-                next_actions, next_log_pi = policy.actor.sample(data.next_top_states, data.next_belief_mean)
+                next_mean, next_top = self._belief_input(data.next_belief_mean, data.next_top_states)
+                next_actions, next_log_pi = policy.actor.sample(next_top, next_mean)
                 next_q = policy.critic_target.min_q(data.next_states, next_actions) - ent_coef * next_log_pi
                 target_q = rewards + (1.0 - dones) * self.gamma * next_q
             current_q = policy.critic(data.states, data.actions)
             critic_loss = 0.5 * ((current_q - target_q.unsqueeze(0)) ** 2).mean(-1).sum()
 
             # Policy π_ρ on the belief, scored by the critic (parameters frozen) on the true state.
-            actions_pi, log_pi = policy.actor.sample(data.top_states, data.belief_mean)
+            belief_mean, top_states = self._belief_input(data.belief_mean, data.top_states)
+            actions_pi, log_pi = policy.actor.sample(top_states, belief_mean)
             actor_loss = (ent_coef * log_pi - policy.critic.min_q(data.states, actions_pi, frozen=True)).mean()
             total_loss = total_loss + critic_loss + actor_loss
 
