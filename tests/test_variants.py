@@ -192,3 +192,26 @@ def test_variants_are_passed_to_the_filter() -> None:
     assert model.particle_filter.resample_threshold == 0.3 and model.particle_filter.proposer_decay == 0.9
     model.learn(40)
     assert model.replay_buffer.pos == 40
+
+
+# --- the LSTM filter -----------------------------------------------------------------------------------------------
+def test_lstm_filter_regresses_the_state_and_the_planner_plans_on_its_estimate() -> None:
+    model = tiny_model(filter_type="lstm", learning_rate=3e-3)
+    assert model.policy.state_estimator is not None and model.policy.proposer is None
+    model.learn(31)
+    first = model.logger.name_to_value["train/lstm_filter_loss"]
+    for _ in range(150):
+        model.train(1, 16)
+    assert model.logger.name_to_value["train/lstm_filter_loss"] < first
+    assert "train/observation_loss" not in model.logger.name_to_value
+    plan, summary, _ = recorded_plan(model)
+    assert summary.particles.shape == (1, 1, 2)  # one "particle": the estimate
+    th.testing.assert_close(summary.top_states[0], summary.mean[0].expand(2, 2))
+    th.testing.assert_close(plan.trajectories[0, :, 0], summary.top_states[0].expand(4, 2, 2))
+    # the belief state carries the LSTM: a second step from the returned state differs from a fresh start
+    obs = np.array([0.95, 1.05, 0.3, 0.2], dtype=np.float32)
+    _, state = model.predict(obs)
+    model.predict(obs, state=state)
+    again = model.last_summary.mean.clone()
+    model.predict(obs)
+    assert not th.allclose(again, model.last_summary.mean)

@@ -372,3 +372,44 @@ class BeliefActor(nn.Module):
     def mode(self, top_states: th.Tensor, mean_state: th.Tensor) -> th.Tensor:
         """The deterministic action tanh(μ)."""
         return th.tanh(self.distribution(top_states, mean_state)[0])
+
+
+class LSTMStateEstimator(nn.Module):
+    """
+    The "LSTM filter" baseline of the paper: an LSTM over the observations whose output regresses the state
+    (squashed into the state space's bounds). It shares :class:`ObservationModel`'s encoder/LSTM shapes.
+
+    :param obs_dim: size of the flat observation
+    :param normalizer: the state normaliser
+    :param encoder_arch: hidden widths of the observation encoder
+    :param feature_dim: size of the encoder's output
+    :param lstm_hidden_size: width of the LSTM
+    :param lstm_layers: depth of the LSTM
+    :param head_arch: hidden widths of the regression head
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        normalizer: StateNormalizer,
+        encoder_arch: list[int],
+        feature_dim: int,
+        lstm_hidden_size: int,
+        lstm_layers: int,
+        head_arch: list[int],
+    ) -> None:
+        super().__init__()
+        self.normalizer = normalizer
+        self.encoder = nn.Sequential(mlp(obs_dim, encoder_arch, feature_dim), nn.ReLU())
+        self.lstm = nn.LSTM(feature_dim, lstm_hidden_size, num_layers=lstm_layers, batch_first=True)
+        self.head = mlp(lstm_hidden_size, head_arch, normalizer.center.shape[0])
+        self.lstm_layers = lstm_layers
+        self.lstm_hidden_size = lstm_hidden_size
+
+    initial_hidden = ObservationModel.initial_hidden
+    encode = ObservationModel.encode
+
+    def estimate(self, features: th.Tensor) -> th.Tensor:
+        """The state estimate from the LSTM feature, (B, D), in normalised units when ``normalized``."""
+        out = self.head(features)
+        return self.normalizer.denormalize(th.tanh(out)) if self.normalizer.bounded else out

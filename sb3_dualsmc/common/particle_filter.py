@@ -20,7 +20,7 @@ import torch as th
 from gymnasium import spaces
 
 from sb3_dualsmc.common import resampling as rs
-from sb3_dualsmc.common.networks import ObservationModel, Proposer
+from sb3_dualsmc.common.networks import LSTMStateEstimator, ObservationModel, Proposer
 
 Hidden = tuple[th.Tensor, th.Tensor]
 
@@ -334,3 +334,33 @@ class ObservedStateFilter:
 
     def predict(self, belief: Belief, actions: th.Tensor, generator: th.Generator | None = None) -> Belief:
         return replace(belief, steps=belief.steps + 1)
+
+
+class LSTMFilter(ObservedStateFilter):
+    """
+    The paper's "LSTM filter" baseline: an LSTM over the observations regresses the state, and the planner plans on
+    that estimate (given as the top-M particles, as with SMCP on the top-1 particle). No particles, no resampling.
+
+    :param estimator: the LSTM state estimator
+    :param top_m: M
+    :param state_dim: D
+    """
+
+    def __init__(self, estimator: LSTMStateEstimator, top_m: int, state_dim: int) -> None:
+        super().__init__(top_m, state_dim, (estimator.lstm_layers, estimator.lstm_hidden_size))
+        self.estimator = estimator
+
+    def reset(self, belief: Belief, mask: th.Tensor, generator: th.Generator | None = None) -> Belief:
+        fresh = self.initial_belief(belief.n_envs, belief.particles.device)
+        m = mask.view(-1, 1, 1)
+        return replace(
+            belief,
+            hidden=(th.where(m, fresh.hidden[0], belief.hidden[0]), th.where(m, fresh.hidden[1], belief.hidden[1])),
+            steps=th.where(mask, fresh.steps, belief.steps),
+        )
+
+    def update(self, belief: Belief, obs: th.Tensor) -> tuple[Belief, BeliefSummary]:
+        hidden_in = belief.hidden
+        features, hidden = self.estimator.encode(obs, hidden_in)
+        belief, summary = super().update(replace(belief, hidden=hidden), self.estimator.estimate(features))
+        return belief, replace(summary, hidden_in=hidden_in)

@@ -15,7 +15,14 @@ from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
 from sb3_dualsmc.common.buffers import BeliefReplayBuffer
-from sb3_dualsmc.common.particle_filter import Belief, BeliefSummary, ObservedStateFilter, ParticleFilter, PriorSampler
+from sb3_dualsmc.common.particle_filter import (
+    Belief,
+    BeliefSummary,
+    LSTMFilter,
+    ObservedStateFilter,
+    ParticleFilter,
+    PriorSampler,
+)
 from sb3_dualsmc.common.planner import PlanResult, SMCPlanner
 from sb3_dualsmc.common.resampling import normalize_log_weights
 from sb3_dualsmc.dualsmc.policies import DualSMCPolicy, MlpPolicy
@@ -88,6 +95,9 @@ class DualSMC(OffPolicyAlgorithm):
         the top-1 particle: π and the planner see the most likely particle as the state) or ``"pi_smcp"``
         (particle-independent SMCP, Appendix A: N trajectories from each of the top-M particles, each planned as if
         that particle were the state; one of the M·N is drawn by particle weight × trajectory weight)
+    :param filter_type: ``"particle"`` (the adversarial particle filter) or ``"lstm"`` (the paper's "LSTM filter"
+        baseline: an LSTM over the observations regresses the state, trained by squared error to the true state,
+        and the planner plans on the estimate as on the top-1 particle)
     :param discriminator_negatives: how many of the filter's K particles, and how many proposals, each transition
         contributes to Z's loss as negatives (None: all K and K proposals, as the paper). A uniform subsample without
         replacement keeps the loss unbiased and makes the update much cheaper.
@@ -144,6 +154,7 @@ class DualSMC(OffPolicyAlgorithm):
         proposer_loss: str = "adversarial",
         density_bandwidth: float = 0.1,
         planner: str = "dualsmc",
+        filter_type: str = "particle",
         discriminator_negatives: int | None = None,
         mixed_precision: bool | str = "auto",
         full_observation: bool = False,
@@ -200,6 +211,7 @@ class DualSMC(OffPolicyAlgorithm):
         self.proposer_loss = proposer_loss
         self.density_bandwidth = density_bandwidth
         self.planner_type = planner
+        self.filter_type = filter_type
         self.discriminator_negatives = discriminator_negatives
         self.mixed_precision = mixed_precision
         self.full_observation = full_observation
@@ -259,6 +271,8 @@ class DualSMC(OffPolicyAlgorithm):
             )
         if self.proposer_loss not in PROPOSER_LOSSES:
             raise ValueError(f"proposer_loss must be one of {PROPOSER_LOSSES}, got {self.proposer_loss!r}")
+        if self.filter_type not in ("particle", "lstm"):
+            raise ValueError(f"filter_type must be 'particle' or 'lstm', got {self.filter_type!r}")
         if self.planner_type not in PLANNERS:
             raise ValueError(f"planner must be one of {PLANNERS}, got {self.planner_type!r}")
         if not self.density_bandwidth > 0:
@@ -288,8 +302,10 @@ class DualSMC(OffPolicyAlgorithm):
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         policy_kwargs = {"state_space": self.state_space, "top_m": self.top_m, **self.policy_kwargs}
-        if self.proposer_loss == "none":
+        if self.proposer_loss == "none" or self.filter_type == "lstm" or self.full_observation:
             policy_kwargs["use_proposer"] = False
+        if self.filter_type == "lstm":
+            policy_kwargs["use_lstm_filter"] = True
         self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **policy_kwargs)
         self.policy = self.policy.to(self.device)
         model = self.policy.observation_model
@@ -297,6 +313,9 @@ class DualSMC(OffPolicyAlgorithm):
         state_dim = self.state_space.shape[0]
         if self.full_observation:
             self.particle_filter: ParticleFilter | ObservedStateFilter = ObservedStateFilter(self.top_m, state_dim, lstm_shape)
+        elif self.filter_type == "lstm":
+            assert self.policy.state_estimator is not None
+            self.particle_filter = LSTMFilter(self.policy.state_estimator, self.top_m, state_dim)
         else:
             self.particle_filter = ParticleFilter(
                 observation_model=model,
@@ -608,7 +627,15 @@ class DualSMC(OffPolicyAlgorithm):
 
             # Observation model Z_θ against proposer P_φ (eq. 2): Z scores the true state high and both the filter's
             # particles and the proposer's particles low, each paired with its own observation o_t; P fools Z.
-            if not self.full_observation:
+            if self.filter_type == "lstm" and not self.full_observation:
+                estimator = policy.state_estimator
+                assert estimator is not None
+                features, _ = estimator.encode(data.observations, (data.hidden_h, data.hidden_c))
+                normalize = policy.normalizer
+                lstm_loss = (normalize(estimator.estimate(features)) - normalize(data.states)).pow(2).sum(-1).mean()
+                total_loss = total_loss + lstm_loss
+                logs.setdefault("lstm_filter_loss", []).append(float(lstm_loss.detach()))
+            elif not self.full_observation:
                 total_loss = total_loss + self._filter_losses(data, logs)
 
             # Critic Q_ω on the true state (SAC; the policy's next action comes from the next belief).

@@ -9,7 +9,15 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
-from sb3_dualsmc.common.networks import BeliefActor, ObservationModel, Proposer, StateNormalizer, TransitionModel, TwinCritic
+from sb3_dualsmc.common.networks import (
+    BeliefActor,
+    LSTMStateEstimator,
+    ObservationModel,
+    Proposer,
+    StateNormalizer,
+    TransitionModel,
+    TwinCritic,
+)
 
 #: Hidden widths of every MLP, the paper's floor-positioning sizes (REFERENCE.md section 4).
 DEFAULT_NET_ARCH: dict[str, list[int]] = {
@@ -41,6 +49,7 @@ class DualSMCPolicy(BasePolicy):
     :param proposer_feature_dim: size of P's observation feature
     :param proposer_noise_dim: size of P's noise ε
     :param use_proposer: build P (False for the "DualSMC w/o proposer" ablation)
+    :param use_lstm_filter: also build the LSTM state estimator of the "LSTM filter" baseline
     :param n_critics: number of Q-networks
     :param optimizer_class: the optimizer of all networks (one parameter group per network)
     :param optimizer_kwargs: extra arguments of the optimizer (Adam defaults to ``fused=True``)
@@ -60,6 +69,7 @@ class DualSMCPolicy(BasePolicy):
         proposer_feature_dim: int = 64,
         proposer_noise_dim: int = 64,
         use_proposer: bool = True,
+        use_lstm_filter: bool = False,
         n_critics: int = 2,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
@@ -85,6 +95,7 @@ class DualSMCPolicy(BasePolicy):
         self.proposer_feature_dim = proposer_feature_dim
         self.proposer_noise_dim = proposer_noise_dim
         self.use_proposer = use_proposer
+        self.use_lstm_filter = use_lstm_filter
         self.n_critics = n_critics
         self._build(lr_schedule)
 
@@ -125,6 +136,19 @@ class DualSMCPolicy(BasePolicy):
             if self.use_proposer
             else None
         )
+        self.state_estimator = (
+            LSTMStateEstimator(
+                obs_dim,
+                self.normalizer,
+                arch["observation_encoder"],
+                self.observation_feature_dim,
+                self.lstm_hidden_size,
+                self.lstm_layers,
+                arch["observation_head"],
+            )
+            if self.use_lstm_filter
+            else None
+        )
         self.transition_model = TransitionModel(self.normalizer, action_dim, arch["transition"])
         self.critic = TwinCritic(self.normalizer, action_dim, arch["critic"], self.n_critics)
         self.critic_target = copy.deepcopy(self.critic)
@@ -143,6 +167,8 @@ class DualSMCPolicy(BasePolicy):
         modules: list[th.nn.Module] = [self.observation_model, self.transition_model, self.critic, self.actor]
         if self.proposer is not None:
             modules.insert(1, self.proposer)
+        if self.state_estimator is not None:
+            modules.append(self.state_estimator)
         return modules
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -157,6 +183,7 @@ class DualSMCPolicy(BasePolicy):
             proposer_feature_dim=self.proposer_feature_dim,
             proposer_noise_dim=self.proposer_noise_dim,
             use_proposer=self.use_proposer,
+            use_lstm_filter=self.use_lstm_filter,
             n_critics=self.n_critics,
         )
         return data
