@@ -105,10 +105,9 @@ class DualSMC(OffPolicyAlgorithm):
         autocast. ``"auto"``: on CUDA with bf16 support, and on CPUs with AMX (where it is 2-3× faster).
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
-    :param planner_entropy_coef: the weight α of −log π in the planner's advantage (eq. 3: A = TD − α log π).
-        ``"auto"``: the learned entropy coefficient, the temperature of the soft critic that the planner uses (with
-        a critic in reward units and α → 0.01, α = 1 lets −log π outweigh Q until rewards are found, and the
-        planner executes maximally random actions: a random walk); a float fixes it (1.0: eq. 3 as written)
+    :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π. 1.0 is eq. 3
+        as written (the default); ``"auto"`` uses the learned entropy coefficient, the temperature of the soft critic
+        that the planner uses (the planner's draw then targets π^(1−α) exp(Q) instead of exp(Q))
     :param ent_coef: entropy coefficient α: ``"auto"`` (learned, starting at 1.0), ``"auto_X"`` (learned from X),
         or a float (fixed)
     :param target_entropy: target entropy of the learned α (``"auto"``: −|A|)
@@ -158,7 +157,7 @@ class DualSMC(OffPolicyAlgorithm):
         discriminator_negatives: int | None = None,
         mixed_precision: bool | str = "auto",
         full_observation: bool = False,
-        planner_entropy_coef: str | float = "auto",
+        planner_entropy_coef: str | float = 1.0,
         ent_coef: str | float = "auto",
         target_entropy: str | float = "auto",
         state_space: spaces.Box | None = None,
