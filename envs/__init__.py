@@ -4,7 +4,7 @@ import gymnasium
 from dualsmc_envs.floor_positioning import MAX_EPISODE_STEPS, FloorPositioningEnv
 from dualsmc_envs.wrappers import FullyObserved
 
-__all__ = ["FloorPositioningEnv", "FullyObserved"]
+__all__ = ["FloorPositioningEnv", "FullyObserved", "ModifiedReacherEnv"]
 
 if "FloorPositioning-v0" not in gymnasium.registry:
     gymnasium.register(
@@ -12,3 +12,19 @@ if "FloorPositioning-v0" not in gymnasium.registry:
         entry_point="dualsmc_envs.floor_positioning:FloorPositioningEnv",
         max_episode_steps=MAX_EPISODE_STEPS,
     )
+
+# MuJoCo domains register lazily (by entry-point string), so that importing the package does not import MuJoCo.
+if "ModifiedReacher-v0" not in gymnasium.registry:
+    gymnasium.register(
+        id="ModifiedReacher-v0",
+        entry_point="dualsmc_envs.modified_reacher:ModifiedReacherEnv",
+        max_episode_steps=50,  # as Reacher-v5
+    )
+
+
+def __getattr__(name: str):  # lazy access to the MuJoCo environments' classes
+    if name == "ModifiedReacherEnv":
+        from dualsmc_envs.modified_reacher import ModifiedReacherEnv
+
+        return ModifiedReacherEnv
+    raise AttributeError(f"module 'dualsmc_envs' has no attribute {name!r}")

@@ -24,3 +24,26 @@ FloorPositioning-v0:
   learning_starts: 1000
   train_freq: 1
   gradient_steps: 1
+
+# Column C: modified Reacher (paper's Table "Training hyper-parameters", REFERENCE.md section 1). The paper trains for
+# 5,000 episodes of 50 steps (Reacher-v5's time limit, which never terminates early): n_timesteps = 250,000 exactly.
+# The state is 8-D (cos/sin of the joints, their velocities, the target position) and the reward dense; both come
+# from the env (state_space, initial_state_space), nothing here is specific to them.
+ModifiedReacher-v0:
+  n_timesteps: !!float 2.5e5
+  policy: "MlpPolicy"
+  learning_rate: !!float 3e-4
+  batch_size: 256
+  n_particles: 100         # K
+  resample_every: 2        # filter resampling every 2 steps
+  proposer_fraction: 0.3   # (K - K') / K
+  top_m: 3                 # M
+  n_trajectories: 10       # N
+  planning_horizon: 1      # H
+  planner_resample_every: 1
+  gamma: 0.95
+  tau: 0.005
+  buffer_size: 100000
+  learning_starts: 1000    # 20 episodes of random actions
+  train_freq: 1
+  gradient_steps: 1

@@ -18,3 +18,23 @@ FloorPositioning-v0:
   ent_coef: 0.0
   max_grad_norm: 0.5
   policy_kwargs: "dict(net_arch=[256, 256], lstm_hidden_size=128, n_lstm_layers=1, enable_critic_lstm=True)"
+
+# Modified Reacher: the paper's budget (5,000 episodes of 50 steps). The PPO settings are the zoo's tuned Reacher-v2
+# entry (rl_zoo3 hyperparams/ppo_lstm.yml) without its `normalize` (the held-out protocol runs raw environments; the
+# observation is bounded: cos/sin, velocities clipped to ±50 rad/s, a distance below 0.41), with the LSTM of the
+# floor entry.
+ModifiedReacher-v0:
+  n_timesteps: !!float 2.5e5
+  policy: "MlpLstmPolicy"
+  n_envs: 1
+  n_steps: 512
+  batch_size: 32
+  n_epochs: 5
+  learning_rate: 0.000104019
+  gamma: 0.9
+  gae_lambda: 1.0
+  clip_range: 0.3
+  ent_coef: 7.52585e-08
+  vf_coef: 0.950368
+  max_grad_norm: 0.9
+  policy_kwargs: "dict(net_arch=[256, 256], lstm_hidden_size=128, n_lstm_layers=1, enable_critic_lstm=True)"

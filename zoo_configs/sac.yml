@@ -18,3 +18,20 @@ FloorPositioning-v0:
   gradient_steps: 1
   ent_coef: "auto"
   policy_kwargs: "dict(net_arch=[256, 256])"   # the width of DualSMC's critic and policy (paper's Table "Network details")
+
+# Modified Reacher: SAC sees the joints and the noisy distance to the target but has no memory, so it cannot locate
+# the target. The paper's budget (5,000 episodes of 50 steps) and DualSMC's column C optimisation settings (learning
+# rate 3e-4, batch 256), with the released code's gamma, tau and replay size, as for the floor domain.
+ModifiedReacher-v0:
+  n_timesteps: !!float 2.5e5
+  policy: "MlpPolicy"
+  learning_rate: !!float 3e-4
+  batch_size: 256
+  buffer_size: 100000
+  learning_starts: 1000
+  gamma: 0.95
+  tau: 0.005
+  train_freq: 1
+  gradient_steps: 1
+  ent_coef: "auto"
+  policy_kwargs: "dict(net_arch=[256, 256])"
