@@ -294,17 +294,12 @@ def test_mean_std_over_seeds_skips_seeds_without_a_figure() -> None:
 
 
 # --- tensorboard ---------------------------------------------------------------------------------------------------------
-def test_tensorboard_gets_the_belief_diagnostics_or_a_clear_message_without_tensorboard(tmp_path: Path) -> None:
+def test_tensorboard_gets_the_belief_diagnostics(tmp_path: Path) -> None:
     # the first episode ends by its time limit (200 steps), and --log-interval 1 dumps the logger then
     args = ["train", "--env", ENV_ID, "-n", "210", "-f", str(tmp_path), "-tb", str(tmp_path / "tb"), "--num-threads", "1",
             "--eval-freq", "-1", "--log-interval", "1", "-params", *TINY_DUALSMC]  # fmt: skip
-    try:
-        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-    except ImportError:
-        result = run(*args, check=False)
-        assert result.returncode == 2 and "needs tensorboard: pip install tensorboard" in result.stderr
-        assert "Traceback" not in result.stderr
-        return
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator  # a dependency
+
     run(*args)
     (events,) = (tmp_path / "tb" / ENV_ID).glob("DualSMC_1/events.out.tfevents.*")
     accumulator = EventAccumulator(str(events))
