@@ -78,3 +78,27 @@ def test_belief_mean_of_a_particle_state() -> None:
     log_weights = np.log(np.array([[0.25, 0.75]]))
     np.testing.assert_allclose(belief_mean((particles, log_weights)), [[0.75, 1.5]])
     assert belief_mean(None) is None
+
+
+def test_a_recorded_episode_holds_the_belief_and_the_plans_and_plots(tmp_path) -> None:
+    from sb3_dualsmc.common.plotting import plot_floor_episode, record_episode
+
+    model = DualSMC(
+        "MlpPolicy",
+        ENV_ID,
+        n_particles=8,
+        top_m=2,
+        n_trajectories=3,
+        planning_horizon=2,
+        buffer_size=100,
+        seed=0,
+        policy_kwargs={"net_arch": [8], "lstm_hidden_size": 4, "lstm_layers": 1},
+    )
+    record = record_episode(model, ENV_ID, seed=HELD_OUT_SEED_OFFSET)
+    n = record["length"]
+    assert len(record["states"]) == n + 1 and len(record["particles"]) == n
+    assert record["particles"][0].shape == (8, 2) and record["plans"][0].shape == (3, 3, 2, 2)  # N, H + 1, M, D
+    np.testing.assert_allclose([w.sum() for w in record["weights"]], 1.0, rtol=1e-5)
+    assert not model.record_plans  # switched off again
+    path = plot_floor_episode(record, tmp_path / "episode.png", n_panels=3)
+    assert path.stat().st_size > 10_000
