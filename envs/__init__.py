@@ -4,7 +4,10 @@ import gymnasium
 from dualsmc_envs.floor_positioning import MAX_EPISODE_STEPS, FloorPositioningEnv
 from dualsmc_envs.wrappers import FullyObserved
 
-__all__ = ["FloorPositioningEnv", "FullyObserved", "ModifiedReacherEnv"]
+__all__ = ["DOMAINS", "FloorPositioningEnv", "FullyObserved", "ModifiedReacherEnv"]
+
+#: The domains that importing this package registers (LightDark3D-v0 registers on importing dualsmc_envs.light_dark).
+DOMAINS = ("FloorPositioning-v0", "ModifiedReacher-v0")
 
 if "FloorPositioning-v0" not in gymnasium.registry:
     gymnasium.register(

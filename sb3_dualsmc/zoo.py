@@ -103,10 +103,10 @@ def register() -> dict[str, type]:
 
 
 def pomdp_env_ids() -> list[str]:
-    """The Gymnasium ids of the domains that ``dualsmc_envs`` registers."""
-    import dualsmc_envs  # noqa: F401
+    """The Gymnasium ids of the domains that ``import dualsmc_envs`` registers (``dualsmc_envs.DOMAINS``)."""
+    import dualsmc_envs
 
-    return sorted(env_id for env_id, spec in gym.registry.items() if str(spec.entry_point).startswith("dualsmc_envs"))
+    return sorted(dualsmc_envs.DOMAINS)
 
 
 def is_pomdp_domain(env_id: str) -> bool:
