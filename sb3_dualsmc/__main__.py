@@ -36,7 +36,8 @@ def demo(argv: list[str]) -> int:
     from sb3_dualsmc import DualSMC
     from sb3_dualsmc.common.evaluation import evaluate_pomdp
 
-    model = DualSMC("MlpPolicy", args.env, learning_starts=500, seed=args.seed, verbose=0)
+    # the paper's sizes; 16 + 16 discriminator negatives (an unbiased subsample of the paper's K + K) for speed
+    model = DualSMC("MlpPolicy", args.env, learning_starts=500, discriminator_negatives=16, seed=args.seed, verbose=0)
     start = time.perf_counter()
     model.learn(args.timesteps)
     train_time = time.perf_counter() - start
