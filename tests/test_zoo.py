@@ -365,8 +365,7 @@ def test_the_best_model_is_the_best_by_success_rate_then_reward(tmp_path: Path) 
 
 def test_the_console_script_lists_the_commands() -> None:
     script = shutil.which("sb3-dualsmc", path=str(Path(sys.executable).parent))
-    if script is None:
-        pytest.skip("the package is not installed with its console script")
+    assert script is not None, "the package was installed without its console script (pip install -e .)"
     result = subprocess.run([script], capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     for command in ("demo", "train", "enjoy", "evaluate", "multi-seed", "check-configs"):
