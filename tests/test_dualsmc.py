@@ -9,30 +9,12 @@ from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+from tiny import TINY
 
 from sb3_dualsmc import DualSMC
 from sb3_dualsmc.common.buffers import BeliefReplayBuffer
 
 ENV_ID = "FloorPositioning-v0"
-TINY = {
-    "n_particles": 16,
-    "top_m": 2,
-    "n_trajectories": 4,
-    "planning_horizon": 2,
-    "planner_resample_every": 1,
-    "resample_every": 2,
-    "buffer_size": 2000,
-    "learning_starts": 20,
-    "batch_size": 16,
-    "policy_kwargs": {
-        "net_arch": [16],
-        "observation_feature_dim": 8,
-        "lstm_hidden_size": 8,
-        "lstm_layers": 1,
-        "proposer_feature_dim": 8,
-        "proposer_noise_dim": 4,
-    },
-}
 
 
 def tiny_model(env=ENV_ID, seed: int = 0, **overrides) -> DualSMC:

@@ -13,24 +13,14 @@ pytest.importorskip("mujoco")
 import dualsmc_envs
 from dualsmc_envs import FullyObserved, ModifiedReacherEnv
 from dualsmc_envs.modified_reacher import MAX_DISTANCE, STATE_DIM, TARGET_RADIUS
+from tiny import TINY
 
 ENV_ID = "ModifiedReacher-v0"
 TINY = {
-    "n_particles": 16,
-    "top_m": 2,
-    "n_trajectories": 4,
+    **{k: v for k, v in TINY.items() if k not in ("planner_resample_every", "resample_every")},
     "planning_horizon": 1,
     "buffer_size": 1000,
     "learning_starts": 50,
-    "batch_size": 16,
-    "policy_kwargs": {
-        "net_arch": [16],
-        "lstm_hidden_size": 8,
-        "lstm_layers": 1,
-        "observation_feature_dim": 8,
-        "proposer_feature_dim": 8,
-        "proposer_noise_dim": 4,
-    },
 }
 
 

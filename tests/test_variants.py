@@ -4,30 +4,13 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
+from tiny import TINY
 
 from sb3_dualsmc import DualSMC
 from sb3_dualsmc.common.particle_filter import ParticleFilter, PriorSampler
 
 ENV_ID = "FloorPositioning-v0"
-TINY = {
-    "n_particles": 16,
-    "top_m": 2,
-    "n_trajectories": 4,
-    "planning_horizon": 2,
-    "planner_resample_every": 1,
-    "resample_every": 2,
-    "buffer_size": 1000,
-    "learning_starts": 30,
-    "batch_size": 16,
-    "policy_kwargs": {
-        "net_arch": [16],
-        "observation_feature_dim": 8,
-        "lstm_hidden_size": 8,
-        "lstm_layers": 1,
-        "proposer_feature_dim": 8,
-        "proposer_noise_dim": 4,
-    },
-}
+TINY = {**TINY, "buffer_size": 1000, "learning_starts": 30}
 
 
 def tiny_model(**overrides) -> DualSMC:

@@ -114,13 +114,10 @@ class StateNormalizer(nn.Module):
         return th.clamp(state, self.low, self.high) if self.bounded else state
 
 
-class ObservationModel(nn.Module):
+class RecurrentObservationEncoder(nn.Module):
     """
-    Z_θ(o_t, s): the discriminator of the adversarial particle filter (paper eq. 2).
-
-    The observation goes through an MLP encoder and a multi-layer LSTM that runs over the episode (its hidden state is
-    part of the belief); the resulting feature is concatenated with each (normalised) particle state and scored by
-    an MLP head. The output is a logit: Z = σ(logit), and the filter adds log Z = log σ(logit) to the log-weights.
+    An MLP encoder of the observation followed by a multi-layer LSTM that runs over the episode (its hidden state is
+    part of the belief). Shared by :class:`ObservationModel` and :class:`LSTMStateEstimator`, which add a head.
 
     :param obs_dim: size of the flat observation
     :param normalizer: the state normaliser
@@ -128,7 +125,6 @@ class ObservationModel(nn.Module):
     :param feature_dim: size of the encoder's output, fed to the LSTM
     :param lstm_hidden_size: width of the LSTM
     :param lstm_layers: number of stacked LSTM layers
-    :param head_arch: hidden widths of the scoring head
     """
 
     def __init__(
@@ -139,14 +135,11 @@ class ObservationModel(nn.Module):
         feature_dim: int,
         lstm_hidden_size: int,
         lstm_layers: int,
-        head_arch: list[int],
     ) -> None:
         super().__init__()
         self.normalizer = normalizer
-        state_dim = normalizer.center.shape[0]
         self.encoder = nn.Sequential(mlp(obs_dim, encoder_arch, feature_dim), nn.ReLU())
         self.lstm = nn.LSTM(feature_dim, lstm_hidden_size, num_layers=lstm_layers, batch_first=True)
-        self.head = SplitInputMLP(lstm_hidden_size, state_dim, head_arch, 1)
         self.lstm_layers = lstm_layers
         self.lstm_hidden_size = lstm_hidden_size
 
@@ -168,6 +161,37 @@ class ObservationModel(nn.Module):
             self.encoder(obs).unsqueeze(1), (h.transpose(0, 1).contiguous(), c.transpose(0, 1).contiguous())
         )
         return out.squeeze(1), (h_new.transpose(0, 1), c_new.transpose(0, 1))
+
+
+class ObservationModel(RecurrentObservationEncoder):
+    """
+    Z_θ(o_t, s): the discriminator of the adversarial particle filter (paper eq. 2).
+
+    The observation goes through the recurrent encoder (:class:`RecurrentObservationEncoder`); the resulting feature
+    is concatenated with each (normalised) particle state and scored by an MLP head. The output is a logit:
+    Z = σ(logit), and the filter adds log Z = log σ(logit) to the log-weights.
+
+    :param obs_dim: size of the flat observation
+    :param normalizer: the state normaliser
+    :param encoder_arch: hidden widths of the observation encoder
+    :param feature_dim: size of the encoder's output, fed to the LSTM
+    :param lstm_hidden_size: width of the LSTM
+    :param lstm_layers: number of stacked LSTM layers
+    :param head_arch: hidden widths of the scoring head
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        normalizer: StateNormalizer,
+        encoder_arch: list[int],
+        feature_dim: int,
+        lstm_hidden_size: int,
+        lstm_layers: int,
+        head_arch: list[int],
+    ) -> None:
+        super().__init__(obs_dim, normalizer, encoder_arch, feature_dim, lstm_hidden_size, lstm_layers)
+        self.head = SplitInputMLP(lstm_hidden_size, normalizer.center.shape[0], head_arch, 1)
 
     def logits(self, features: th.Tensor, states: th.Tensor, frozen: bool = False) -> th.Tensor:
         """
@@ -374,10 +398,10 @@ class BeliefActor(nn.Module):
         return th.tanh(self.distribution(top_states, mean_state)[0])
 
 
-class LSTMStateEstimator(nn.Module):
+class LSTMStateEstimator(RecurrentObservationEncoder):
     """
     The "LSTM filter" baseline of the paper: an LSTM over the observations whose output regresses the state
-    (squashed into the state space's bounds). It shares :class:`ObservationModel`'s encoder/LSTM shapes.
+    (squashed into the state space's bounds): the recurrent encoder with a regression head.
 
     :param obs_dim: size of the flat observation
     :param normalizer: the state normaliser
@@ -398,18 +422,10 @@ class LSTMStateEstimator(nn.Module):
         lstm_layers: int,
         head_arch: list[int],
     ) -> None:
-        super().__init__()
-        self.normalizer = normalizer
-        self.encoder = nn.Sequential(mlp(obs_dim, encoder_arch, feature_dim), nn.ReLU())
-        self.lstm = nn.LSTM(feature_dim, lstm_hidden_size, num_layers=lstm_layers, batch_first=True)
+        super().__init__(obs_dim, normalizer, encoder_arch, feature_dim, lstm_hidden_size, lstm_layers)
         self.head = mlp(lstm_hidden_size, head_arch, normalizer.center.shape[0])
-        self.lstm_layers = lstm_layers
-        self.lstm_hidden_size = lstm_hidden_size
-
-    initial_hidden = ObservationModel.initial_hidden
-    encode = ObservationModel.encode
 
     def estimate(self, features: th.Tensor) -> th.Tensor:
-        """The state estimate from the LSTM feature, (B, D), in normalised units when ``normalized``."""
+        """The state estimate from the LSTM feature, (B, D)."""
         out = self.head(features)
         return self.normalizer.denormalize(th.tanh(out)) if self.normalizer.bounded else out
