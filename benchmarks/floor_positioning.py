@@ -27,6 +27,19 @@ def load_hyperparameters(env_id: str) -> dict:
     return {k: v for k, v in config.items() if k not in ("n_timesteps", "policy")}
 
 
+def make_action_noise(hyperparameters: dict, n_actions: int) -> dict:
+    """Turn the RL Zoo's ``noise_type`` / ``noise_std`` keys into SB3's ``action_noise`` (as the zoo does)."""
+    import numpy as np
+    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+    hyperparameters = dict(hyperparameters)
+    noise_type, noise_std = hyperparameters.pop("noise_type", None), hyperparameters.pop("noise_std", None)
+    if noise_type is not None:
+        noise_class = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}[noise_type]
+        hyperparameters["action_noise"] = noise_class(mean=np.zeros(n_actions), sigma=noise_std * np.ones(n_actions))
+    return hyperparameters
+
+
 def model_resumes(run_dir: Path) -> int:
     """Count the resumptions, so that each resumed part seeds its environment differently (and reproducibly)."""
     counter = run_dir / "resumes.txt"
@@ -105,7 +118,8 @@ def main() -> None:
         print(f"resumed at {model.num_timesteps} steps from {ckpt}")
     else:
         env = make_vec_env(args.env, n_envs=1, seed=args.seed, wrapper_class=wrapper)
-        model = DualSMC("MlpPolicy", env, seed=args.seed, verbose=0, **hyperparameters)
+        kwargs = make_action_noise(hyperparameters, env.action_space.shape[0])
+        model = DualSMC("MlpPolicy", env, seed=args.seed, verbose=0, **kwargs)
         record = {"env": args.env, "seed": args.seed, "hyperparameters": hyperparameters, "curve": []}
     train_seconds = record["curve"][-1]["train_seconds"] if record["curve"] else 0.0
 

@@ -330,3 +330,25 @@ def test_the_planner_weighs_log_pi_by_the_learned_entropy_coefficient(monkeypatc
     monkeypatch.setattr(model.planner, "plan", lambda *a, **kw: seen.append(float(kw["entropy_coef"])) or plan(*a, **kw))
     model.predict(np.zeros(4, dtype=np.float32))
     assert seen == [pytest.approx(0.03 if expected is None else expected)]
+
+
+def test_action_noise_perturbs_the_executed_action_while_learning_but_never_predict(monkeypatch) -> None:
+    from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
+
+    from sb3_dualsmc.common.planner import PlanResult
+
+    noise = OrnsteinUhlenbeckActionNoise(mean=np.zeros(2), sigma=0.5 * np.ones(2))
+    model = tiny_model(short_episodes(steps=200), learning_starts=0, action_noise=noise)
+
+    def still(summary, deterministic, generator=None, record=False):  # a planner that always says "stay"
+        zeros = th.zeros(summary.mean.shape[0], 2)
+        return PlanResult(zeros, zeros.unsqueeze(1), th.zeros(summary.mean.shape[0], 1), None, th.zeros(1, dtype=th.long))
+
+    monkeypatch.setattr(model, "_plan", still)
+    model.learn(40)
+    executed = model.replay_buffer.actions[:40, 0]
+    assert np.all(np.abs(executed) <= 1) and np.abs(executed).mean() > 0.05
+    # Ornstein-Uhlenbeck noise is temporally correlated: consecutive actions are far closer than independent draws
+    assert np.corrcoef(executed[:-1, 0], executed[1:, 0])[0, 1] > 0.5
+    action, _ = model.predict(np.zeros(4, dtype=np.float32))
+    np.testing.assert_array_equal(action, np.zeros(2))

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from sb3_dualsmc import DualSMC
-from sb3_dualsmc.common.evaluation import HELD_OUT_SEED_OFFSET, belief_mean, evaluate_pomdp
+from sb3_dualsmc.common.evaluation import HELD_OUT_SEED_OFFSET, evaluate_pomdp
 
 ENV_ID = "FloorPositioning-v0"
 
@@ -73,11 +73,26 @@ def test_a_dualsmc_model_is_evaluated_through_predict_with_its_belief_rmse() -> 
     assert result.mean_rmse == pytest.approx(np.mean(result.rmse_per_step))
 
 
-def test_belief_mean_of_a_particle_state() -> None:
-    particles = np.array([[[0.0, 0.0], [1.0, 2.0]]])
-    log_weights = np.log(np.array([[0.25, 0.75]]))
-    np.testing.assert_allclose(belief_mean((particles, log_weights)), [[0.75, 1.5]])
-    assert belief_mean(None) is None
+def test_the_rmse_compares_the_belief_after_o_t_with_s_t() -> None:
+    """With full observation the belief after o_t is s_t itself: the RMSE is exactly 0 at every step (a one-step
+    prediction of the belief would carry the transition model's error)."""
+    from dualsmc_envs import FullyObserved
+
+    model = DualSMC(
+        "MlpPolicy",
+        FullyObserved(gym.make(ENV_ID)),
+        full_observation=True,
+        n_particles=4,
+        top_m=2,
+        n_trajectories=2,
+        planning_horizon=2,
+        buffer_size=100,
+        seed=0,
+        policy_kwargs={"net_arch": [8], "lstm_hidden_size": 4, "lstm_layers": 1},
+    )
+    env_fn = lambda: FullyObserved(gym.make(ENV_ID, max_episode_steps=6))  # noqa: E731
+    result = evaluate_pomdp(model, env_fn, n_episodes=2)
+    assert result.rmse_per_step == pytest.approx([0.0] * 6, abs=1e-6)
 
 
 def test_a_recorded_episode_holds_the_belief_and_the_plans_and_plots(tmp_path) -> None:

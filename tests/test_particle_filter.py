@@ -589,3 +589,23 @@ def test_effective_sample_size_is_k_for_uniform_weights_and_one_for_a_single_par
     single = th.tensor([[0.0, -math.inf, -math.inf]])
     th.testing.assert_close(rs.effective_sample_size(uniform), th.tensor([8.0]))
     th.testing.assert_close(rs.effective_sample_size(single), th.tensor([1.0]))
+
+
+def test_recurrent_encoder_step_matches_nn_lstm():
+    """The written-out LSTM step is nn.LSTM's function on nn.LSTM's parameters (so checkpoints are unchanged)."""
+    from gymnasium import spaces
+
+    from sb3_dualsmc.common.networks import RecurrentObservationEncoder, StateNormalizer
+
+    th.manual_seed(0)
+    normalizer = StateNormalizer(spaces.Box(0.0, 1.0, (2,)))
+    encoder = RecurrentObservationEncoder(4, normalizer, [8], 6, 5, 2)
+    obs, h, c = th.randn(3, 4), th.randn(3, 2, 5), th.randn(3, 2, 5)
+    out, (h_new, c_new) = encoder.encode(obs, (h, c))
+    ref, (h_ref, c_ref) = encoder.lstm(
+        encoder.encoder(obs).unsqueeze(1), (h.transpose(0, 1).contiguous(), c.transpose(0, 1).contiguous())
+    )
+    assert th.allclose(out, ref.squeeze(1), atol=1e-6)
+    assert th.allclose(h_new, h_ref.transpose(0, 1), atol=1e-6)
+    assert th.allclose(c_new, c_ref.transpose(0, 1), atol=1e-6)
+    assert h_new.shape == (3, 2, 5)

@@ -5,7 +5,8 @@ The held-out evaluation protocol for POMDP agents (the paper's floor-positioning
 ``predict(obs, state, episode_start, deterministic)`` exactly as a user would, several episodes side by side in one
 batched ``predict`` call. It reports the success rate (``info["is_success"]`` within the time limit), the mean steps of
 successful episodes, the rate of episodes that entered a −100 false target, and, for agents that expose a belief,
-the filter RMSE ‖belief mean − true state‖ per time step averaged over episodes.
+the filter RMSE ‖belief mean − true state‖ per time step averaged over episodes (the belief after weighting o_t
+against s_t).
 """
 
 from collections.abc import Callable
@@ -56,17 +57,6 @@ class EvaluationResult:
         )
 
 
-def belief_mean(state: Any) -> np.ndarray | None:
-    """The belief mean of a DualSMC ``predict`` state (particles (n, K, D), log-weights (n, K), ...), else None."""
-    if isinstance(state, tuple) and len(state) >= 2:
-        particles, log_weights = np.asarray(state[0]), np.asarray(state[1])
-        if particles.ndim == 3 and log_weights.shape == particles.shape[:2]:
-            w = np.exp(log_weights - log_weights.max(-1, keepdims=True))
-            w /= w.sum(-1, keepdims=True)
-            return (w[..., None] * particles).sum(1)
-    return None
-
-
 def evaluate_pomdp(
     model: Any,
     env_id: str | Callable[[], gym.Env],
@@ -79,9 +69,9 @@ def evaluate_pomdp(
     """
     Run ``n_episodes`` held-out episodes (seeds ``seed_offset + i``) and measure them.
 
-    The belief RMSE uses the state that ``predict`` returns, which DualSMC has already advanced through its transition
-    model: it is compared with the true state *after* the step, i.e. it measures the belief that will weigh the next
-    observation. Agents whose state is not a particle belief get no RMSE.
+    The filter RMSE at step t is ‖b̄_t − s_t‖, the mean of the belief after weighting o_t (the filter's estimate from
+    o_1..o_t, which DualSMC exposes after each ``predict`` as ``last_belief_mean``, shape (n, D)) against the true
+    state ``info["state"]`` at o_t. Agents without ``last_belief_mean`` get no RMSE.
 
     :param model: anything with SB3's ``predict(obs, state, episode_start, deterministic)``
     :param env_id: a Gymnasium id or a function that makes the environment
@@ -111,6 +101,7 @@ def evaluate_pomdp(
                 obs_list.append(obs)
                 true_states.append(info.get("state"))
             obs = np.stack(obs_list)
+            true_state = np.stack(true_states) if all(s is not None for s in true_states) else None
             active = np.ones(n, dtype=bool)
             length = np.zeros(n, dtype=int)
             success = np.zeros(n, dtype=bool)
@@ -120,22 +111,24 @@ def evaluate_pomdp(
             while active.any():
                 actions, state = model.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
                 episode_start = np.zeros(n, dtype=bool)
-                means = belief_mean(state)
-                has_belief = has_belief and means is not None
+                means = getattr(model, "last_belief_mean", None)
+                has_belief = has_belief and means is not None and true_state is not None
                 for i in np.flatnonzero(active):
+                    if has_belief:
+                        t = length[i]
+                        while len(rmse_sum) <= t:
+                            rmse_sum.append(0.0)
+                            rmse_count.append(0)
+                        rmse_sum[t] += float(np.linalg.norm(means[i] - true_state[i]))
+                        rmse_count[t] += 1
                     o, r, terminated, truncated, info = envs[i].step(actions[i])
                     obs[i] = o
+                    if true_state is not None and "state" in info:
+                        true_state[i] = info["state"]
                     length[i] += 1
                     ret[i] += r
                     false_hit[i] |= r <= -100
                     success[i] |= bool(info.get("is_success", False))
-                    if has_belief and "state" in info and means is not None:
-                        t = length[i] - 1
-                        while len(rmse_sum) <= t:
-                            rmse_sum.append(0.0)
-                            rmse_count.append(0)
-                        rmse_sum[t] += float(np.linalg.norm(means[i] - np.asarray(info["state"])))
-                        rmse_count[t] += 1
                     if terminated or truncated:
                         active[i] = False
                         if bar is not None:

@@ -8,6 +8,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
@@ -74,6 +75,9 @@ class DualSMC(OffPolicyAlgorithm):
     :param gamma: discount factor
     :param train_freq: update the model every ``train_freq`` steps (an int or a (frequency, unit) tuple)
     :param gradient_steps: gradient steps after each rollout (-1: as many as environment steps collected)
+    :param action_noise: exploration noise added to the executed (planned) action while learning, in the [-1, 1]
+        scaled action space, then clipped (e.g. SB3's ``OrnsteinUhlenbeckActionNoise``: temporally correlated, so
+        the agent wanders further than with independent noise; reset at episode ends). ``predict`` never adds it.
     :param n_particles: K, particles per environment
     :param resample_every: resample the particles every ``resample_every`` filter steps (the first included)
     :param proposer_fraction: (K − K') / K, the share of the particles that the proposer replaces at a resampling
@@ -140,6 +144,7 @@ class DualSMC(OffPolicyAlgorithm):
         gamma: float = 0.95,
         train_freq: int | tuple[int, str] = 1,
         gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
         n_particles: int = 100,
         resample_every: int = 8,
         proposer_fraction: float = 0.3,
@@ -182,7 +187,7 @@ class DualSMC(OffPolicyAlgorithm):
             gamma,
             train_freq,
             gradient_steps,
-            action_noise=None,
+            action_noise=action_noise,
             replay_buffer_class=BeliefReplayBuffer,
             replay_buffer_kwargs=replay_buffer_kwargs,
             optimize_memory_usage=False,
@@ -225,6 +230,8 @@ class DualSMC(OffPolicyAlgorithm):
         self.record_plans = False
         self.last_plan: PlanResult | None = None
         self.last_summary: BeliefSummary | None = None
+        #: The belief mean after weighting the last ``predict`` call's observation, (n_envs, D): the filter's estimate
+        self.last_belief_mean: np.ndarray | None = None
         self._belief: Belief | None = None
         self._summary: BeliefSummary | None = None
         self._last_states: np.ndarray | None = None
@@ -758,6 +765,7 @@ class DualSMC(OffPolicyAlgorithm):
             obs_t = self._obs_tensor(obs)
             belief, summary = self.particle_filter.update(belief, obs_t)
             self._count_degenerate(summary)
+            self.last_belief_mean = summary.mean.cpu().numpy()
             plan = self._plan(summary, deterministic, generator, record=self.record_plans)
             if self.record_plans:
                 self.last_plan, self.last_summary = plan, summary
@@ -773,6 +781,7 @@ class DualSMC(OffPolicyAlgorithm):
     # --- saving ------------------------------------------------------------------------------------------------
     def _excluded_save_params(self) -> list[str]:
         acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "last_plan", "last_summary"]
+        acting += ["last_belief_mean"]
         return [*super()._excluded_save_params(), *acting]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
