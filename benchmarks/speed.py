@@ -1,12 +1,15 @@
 """
 Speed of DualSMC at the paper's floor-positioning sizes (K = 100, N = 30, M = 3, H = 10, batch 64).
 
-    python benchmarks/speed.py [--label NAME] [--learn-steps 600] [--long-steps 0] [--out benchmarks/results/speed.json]
+    python benchmarks/speed.py [--label NAME] [--learn-steps 600] [--long-steps 0] [--n-envs 1] [--threads 0]
+        [--kwargs JSON] [--out benchmarks/results/speed.json]
 
 Measures one acting step (``predict``: filter update + planner + resampling + transition), the planner alone, one
 gradient update of all networks, env steps per second of ``learn`` (one update per step), and the peak resident
 memory. ``--long-steps N`` also runs ``learn`` for N steps and records the resident memory every N/10 steps (it should
-stay flat). Results are printed and merged into the JSON file under ``--label`` (the first working version's
+stay flat). ``--n-envs E`` acts for E environments in one batched ``predict`` (the planner's (E, N, M) batch) and
+learns with one gradient update per environment step (``gradient_steps=-1``), so the update-to-data ratio is the
+paper's; acting is then also reported per environment step. Results are printed and merged into the JSON file under ``--label`` (the first working version's
 figures are kept there under "baseline").
 """
 
@@ -52,15 +55,22 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "speed.json"))
     parser.add_argument("--kwargs", default="{}", help="extra DualSMC arguments as JSON (speed levers)")
+    parser.add_argument("--n-envs", type=int, default=1, help="environments acted for in one batch")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = parser.parse_args()
+    if args.threads:
+        th.set_num_threads(args.threads)
+
+    from stable_baselines3.common.env_util import make_vec_env
 
     from sb3_dualsmc import DualSMC
 
     sizes = {"n_particles": 100, "n_trajectories": 30, "top_m": 3, "planning_horizon": 10, "batch_size": 64}
     model = DualSMC(
         "MlpPolicy",
-        "FloorPositioning-v0",
+        make_vec_env("FloorPositioning-v0", n_envs=args.n_envs, seed=args.seed),
         learning_starts=1000,
+        gradient_steps=-1,
         seed=args.seed,
         device=args.device,
         **sizes,
@@ -77,10 +87,12 @@ def main() -> None:
 
     summary = model._summary
     results = {
+        "n_envs": args.n_envs,
         "acting_ms": timed(act, 200),
         "planner_ms": timed(lambda: model._plan(summary, False), 200),
         "update_ms": timed(lambda: model.train(1, 64), 50),
     }
+    results["acting_ms_per_env_step"] = results["acting_ms"] / args.n_envs
     model.learning_starts = 0
     start = time.perf_counter()
     model.learn(args.learn_steps, reset_num_timesteps=False)

@@ -117,3 +117,29 @@ def test_a_recorded_episode_holds_the_belief_and_the_plans_and_plots(tmp_path) -
     assert not model.record_plans  # switched off again
     path = plot_floor_episode(record, tmp_path / "episode.png", n_panels=3)
     assert path.stat().st_size > 10_000
+
+
+def test_the_frame_stack_agent_sees_what_vec_frame_stack_gives_in_training() -> None:
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    from sb3_dualsmc.common.evaluation import FrameStackAgent
+
+    class Recorder:
+        def __init__(self):
+            self.seen = []
+
+        def predict(self, obs, deterministic=False):
+            self.seen.append(np.array(obs))
+            return np.zeros((len(obs), 2), dtype=np.float32), None
+
+    vec = VecFrameStack(make_vec_env(ENV_ID, n_envs=1, seed=3, env_kwargs={"max_episode_steps": 3}), 4)
+    agent = FrameStackAgent(Recorder(), 4)
+    obs, state, start = vec.reset(), None, np.ones(1, dtype=bool)
+    raw_obs = np.array(obs[:, -4:])  # the newest frame is the raw observation
+    for _ in range(5):  # crosses an episode boundary after 3 steps
+        _, state = agent.predict(raw_obs, state, start)
+        np.testing.assert_allclose(agent.model.seen[-1], obs)
+        obs, _, done, infos = vec.step(np.zeros((1, 2), dtype=np.float32))
+        raw_obs, start = np.array(obs[:, -4:]), done
+    assert np.count_nonzero(agent.model.seen[3][0, :8]) == 0  # the new episode's stack starts from zeros

@@ -57,6 +57,30 @@ class EvaluationResult:
         )
 
 
+class FrameStackAgent:
+    """
+    Acts like a model trained under ``VecFrameStack(n_stack)`` on 1-D observations: the stacked observation (oldest
+    first, zeros before the episode's first step) travels in ``predict``'s state.
+
+    :param model: the trained SB3 model
+    :param n_stack: frames stacked
+    """
+
+    def __init__(self, model: Any, n_stack: int) -> None:
+        self.model, self.n_stack = model, n_stack
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        obs = np.asarray(obs, dtype=np.float32)
+        if state is None:
+            state = np.zeros((obs.shape[0], self.n_stack * obs.shape[-1]), dtype=np.float32)
+        stacked = np.array(state, copy=True)
+        if episode_start is not None:
+            stacked[np.asarray(episode_start, dtype=bool)] = 0.0
+        stacked = np.concatenate([stacked[:, obs.shape[-1] :], obs], axis=-1)
+        action, _ = self.model.predict(stacked, deterministic=deterministic)
+        return action, stacked
+
+
 def evaluate_pomdp(
     model: Any,
     env_id: str | Callable[[], gym.Env],

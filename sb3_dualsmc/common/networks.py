@@ -26,6 +26,18 @@ LOG_STD_MIN = -20.0
 LOG_STD_MAX = 2.0
 
 
+class OutputLinear(nn.Linear):
+    """
+    An ``nn.Linear`` that always computes in float32, also inside a reduced-precision ``torch.autocast`` region: the
+    hidden layers may run in bfloat16, but the outputs (Q-values of ±100, logits, log-stds) keep float32 resolution
+    (bfloat16 resolves only steps of 0.5 at 100). Same parameters and state dict as ``nn.Linear``.
+    """
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        with th.autocast(x.device.type, enabled=False):
+            return super().forward(x.float())
+
+
 def mlp(input_dim: int, hidden: list[int], output_dim: int, activation: type[nn.Module] = nn.ReLU) -> nn.Sequential:
     """
     A fully connected network ``input -> hidden[0] -> ... -> hidden[-1] -> output`` with ``activation`` between layers.
@@ -40,7 +52,7 @@ def mlp(input_dim: int, hidden: list[int], output_dim: int, activation: type[nn.
     for width in hidden:
         layers += [nn.Linear(last, width), activation()]
         last = width
-    layers.append(nn.Linear(last, output_dim))
+    layers.append(OutputLinear(last, output_dim))
     return nn.Sequential(*layers)
 
 
@@ -351,9 +363,11 @@ class TwinCritic(nn.Module):
         x = x.expand(self.n_critics, -1, -1)
         n_layers = len(self.weights)
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            x = th.baddbmm(b, x, w)
             if i < n_layers - 1:
-                x = th.relu(x)
+                x = th.relu(th.baddbmm(b, x, w))
+            else:  # the output layer in float32, also under reduced-precision autocast (see OutputLinear)
+                with th.autocast(x.device.type, enabled=False):
+                    x = th.baddbmm(b, x.float(), w)
         return x.reshape(self.n_critics, *lead)
 
     def min_q(self, states: th.Tensor, actions: th.Tensor, frozen: bool = False) -> th.Tensor:

@@ -35,6 +35,9 @@ PLANNERS = ("dualsmc", "smcp", "pi_smcp")
 
 #: Seed of the private generator that makes ``predict(..., deterministic=True)`` a function of (obs, state).
 DETERMINISTIC_SEED = 0
+#: With ``mixed_precision``, the planner runs its hidden layers in bfloat16 from this many rows (n_envs × N × M) on:
+#: below it, one env's 90-row matmuls are faster in float32 (measured in benchmarks/speed.py, docs/results.md)
+PLANNER_MIXED_PRECISION_MIN_ROWS = 256
 
 
 def _where(mask: th.Tensor, a: Any, b: Any) -> Any:
@@ -105,8 +108,10 @@ class DualSMC(OffPolicyAlgorithm):
     :param discriminator_negatives: how many of the filter's K particles, and how many proposals, each transition
         contributes to Z's loss as negatives (None: all K and K proposals, as the paper). A uniform subsample without
         replacement keeps the loss unbiased and makes the update much cheaper.
-    :param mixed_precision: run the discriminator's large batch (B × (1 + 2 × negatives) rows) under bfloat16
-        autocast. ``"auto"``: on CUDA with bf16 support, and on CPUs with AMX (where it is 2-3× faster).
+    :param mixed_precision: run the discriminator's large batch (B × (1 + 2 × negatives) rows), and the planner when
+        it plans for several envs at once (n_envs × N × M ≥ 256 rows), under bfloat16 autocast; every network's
+        output layer stays float32. ``"auto"``: on CUDA with bf16 support, and on CPUs with AMX (where it is 2-3×
+        faster at these batch sizes).
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
     :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π. 1.0 is eq. 3
@@ -401,6 +406,16 @@ class DualSMC(OffPolicyAlgorithm):
 
     def _plan(
         self, summary: BeliefSummary, deterministic: bool, generator: th.Generator | None = None, record: bool = False
+    ) -> PlanResult:
+        # Hidden layers in bfloat16 when the batch is large enough for AMX to pay (several envs); outputs stay float32
+        n_envs, top_m = summary.top_states.shape[:2]
+        rows = n_envs * self.n_trajectories * top_m * (top_m if self.planner_type == "pi_smcp" else 1)
+        use_bf16 = self._autocast_dtype is not None and rows >= PLANNER_MIXED_PRECISION_MIN_ROWS
+        with th.autocast(self.device.type, dtype=self._autocast_dtype or th.float32, enabled=use_bf16):
+            return self._plan_batch(summary, deterministic, generator, record)
+
+    def _plan_batch(
+        self, summary: BeliefSummary, deterministic: bool, generator: th.Generator | None, record: bool
     ) -> PlanResult:
         kwargs = {
             "policy": self._policy_fn,

@@ -51,7 +51,7 @@ class DualSMCPolicy(BasePolicy):
     :param use_proposer: build P (False for the "DualSMC w/o proposer" ablation)
     :param use_lstm_filter: also build the LSTM state estimator of the "LSTM filter" baseline
     :param n_critics: number of Q-networks
-    :param optimizer_class: the optimizer of all networks (one parameter group per network)
+    :param optimizer_class: the optimizer of all networks (one parameter group)
     :param optimizer_kwargs: extra arguments of the optimizer (Adam defaults to ``fused=True``)
     """
 
@@ -154,13 +154,13 @@ class DualSMCPolicy(BasePolicy):
         self.critic_target = copy.deepcopy(self.critic)
         self.critic_target.requires_grad_(False)
         self.actor = BeliefActor(self.normalizer, self.top_m, action_dim, arch["actor"])
-        # One optimizer, one parameter group per network: the same per-parameter Adam as five optimizers, in one
-        # (fused, where the optimizer supports it) step.
+        # One optimizer and one parameter group for all networks: the same per-parameter Adam as five optimizers, in
+        # one fused step (one kernel call, where the optimizer supports it).
         kwargs = dict(self.optimizer_kwargs)
         if self.optimizer_class is th.optim.Adam and "fused" not in kwargs and "foreach" not in kwargs:
             kwargs["fused"] = True
-        groups = [{"params": list(m.parameters())} for m in self.trained_modules()]
-        self.optimizer = self.optimizer_class(groups, lr=lr_schedule(1), **kwargs)
+        params = list({id(p): p for m in self.trained_modules() for p in m.parameters()}.values())  # shared ones once
+        self.optimizer = self.optimizer_class(params, lr=lr_schedule(1), **kwargs)
 
     def trained_modules(self) -> list[th.nn.Module]:
         """The trained networks (the target critic is not: it follows the critic by Polyak averaging)."""

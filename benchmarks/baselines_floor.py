@@ -1,0 +1,112 @@
+"""
+What a user would pick instead of DualSMC on FloorPositioning-v0: SB3's SAC with frame stacking and sb3-contrib's
+RecurrentPPO, trained for a fixed wall-clock budget with their RL-Zoo configs (zoo_configs/sac.yml,
+zoo_configs/ppo_lstm.yml) and evaluated with the same held-out protocol as DualSMC (``evaluate_pomdp``).
+
+    python benchmarks/baselines_floor.py --algo sac --budget-seconds 3600 --seed 0 [--eval-episodes 1000] [--threads 1]
+    python benchmarks/baselines_floor.py --algo ppo_lstm --budget-seconds 3600 --seed 0
+
+Training stops at the budget (or at the config's n_timesteps); the result (success, steps, false-target rate,
+training wall-clock, env steps) is printed and written to benchmarks/results/baseline_floor_<algo>_seed<S>.json.
+SAC sees the last ``frame_stack`` observations (VecFrameStack while training; the same stack, kept per episode, when
+evaluated through ``predict``'s state).
+"""
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class WallClockBudget:
+    """An SB3 callback that stops training after ``seconds`` of wall-clock."""
+
+    def __new__(cls, seconds: float):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class _Budget(BaseCallback):
+            def _on_training_start(self) -> None:
+                self.start = time.perf_counter()
+
+            def _on_step(self) -> bool:
+                return time.perf_counter() - self.start < seconds
+
+        return _Budget()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--algo", choices=["sac", "ppo_lstm"], required=True)
+    parser.add_argument("--env", default="FloorPositioning-v0")
+    parser.add_argument("--budget-seconds", type=float, required=True, help="training wall-clock budget")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--eval-episodes", type=int, default=1000)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+
+    import gymnasium as gym
+    from rl_zoo3.utils import ALGOS
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    import dualsmc_envs  # noqa: F401  (registers the domains)
+    from sb3_dualsmc.common.evaluation import FrameStackAgent, evaluate_pomdp
+
+    config = dict(yaml.safe_load((ROOT / "zoo_configs" / f"{args.algo}.yml").read_text())[args.env])
+    n_timesteps = int(config.pop("n_timesteps"))
+    policy = config.pop("policy")
+    n_envs = int(config.pop("n_envs", 1))
+    frame_stack = int(config.pop("frame_stack", 1))
+    if isinstance(config.get("policy_kwargs"), str):
+        config["policy_kwargs"] = eval(config["policy_kwargs"])  # the zoo's own format ("dict(...)")
+    noise_type, noise_std = config.pop("noise_type", None), config.pop("noise_std", None)
+    env = make_vec_env(args.env, n_envs=n_envs, seed=args.seed)
+    if frame_stack > 1:
+        env = VecFrameStack(env, frame_stack)
+    if noise_type is not None:
+        n_actions = env.action_space.shape[0]
+        noise_class = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}[noise_type]
+        config["action_noise"] = noise_class(mean=np.zeros(n_actions), sigma=noise_std * np.ones(n_actions))
+    model = ALGOS[args.algo](policy, env, seed=args.seed, verbose=0, **config)
+    start = time.perf_counter()
+    model.learn(n_timesteps, callback=WallClockBudget(args.budget_seconds))
+    train_seconds = time.perf_counter() - start
+
+    agent = FrameStackAgent(model, frame_stack) if frame_stack > 1 else model
+    record: dict[str, Any] = {
+        "algo": args.algo,
+        "env": args.env,
+        "seed": args.seed,
+        "hyperparameters": {k: str(v) for k, v in config.items()},
+        "frame_stack": frame_stack,
+        "n_envs": n_envs,
+        "budget_seconds": args.budget_seconds,
+        "train_seconds": round(train_seconds, 1),
+        "env_steps": int(model.num_timesteps),
+        "threads": args.threads,
+    }
+    for deterministic in (False, True):
+        result = evaluate_pomdp(agent, lambda: gym.make(args.env), n_episodes=args.eval_episodes, deterministic=deterministic)
+        record["deterministic" if deterministic else "stochastic"] = {
+            k: v for k, v in result.to_dict().items() if k not in ("episode_lengths", "episode_successes")
+        }
+        print(f"{args.algo}: {result.summary()}")
+    print(f"{args.algo}: {record['env_steps']} env steps in {train_seconds:.0f} s")
+    out = Path(args.out) if args.out else ROOT / "benchmarks" / "results" / f"baseline_floor_{args.algo}_seed{args.seed}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(record, indent=1) + "\n")
+    print(f"written to {out}")
+
+
+if __name__ == "__main__":
+    main()
