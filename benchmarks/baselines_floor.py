@@ -53,13 +53,13 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
+    import dualsmc_envs  # noqa: F401  (registers the domains)
     import gymnasium as gym
     from rl_zoo3.utils import ALGOS
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
     from stable_baselines3.common.vec_env import VecFrameStack
 
-    import dualsmc_envs  # noqa: F401  (registers the domains)
     from sb3_dualsmc.common.evaluation import FrameStackAgent, evaluate_pomdp
 
     config = dict(yaml.safe_load((ROOT / "zoo_configs" / f"{args.algo}.yml").read_text())[args.env])

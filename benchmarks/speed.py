@@ -9,8 +9,8 @@ gradient update of all networks, env steps per second of ``learn`` (one update p
 memory. ``--long-steps N`` also runs ``learn`` for N steps and records the resident memory every N/10 steps (it should
 stay flat). ``--n-envs E`` acts for E environments in one batched ``predict`` (the planner's (E, N, M) batch) and
 learns with one gradient update per environment step (``gradient_steps=-1``), so the update-to-data ratio is the
-paper's; acting is then also reported per environment step. Results are printed and merged into the JSON file under ``--label`` (the first working version's
-figures are kept there under "baseline").
+paper's; acting is then also reported per environment step. Results are printed and merged into the JSON file
+under ``--label`` (the first working version's figures are kept there under "baseline").
 """
 
 import argparse

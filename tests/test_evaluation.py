@@ -140,6 +140,6 @@ def test_the_frame_stack_agent_sees_what_vec_frame_stack_gives_in_training() -> 
     for _ in range(5):  # crosses an episode boundary after 3 steps
         _, state = agent.predict(raw_obs, state, start)
         np.testing.assert_allclose(agent.model.seen[-1], obs)
-        obs, _, done, infos = vec.step(np.zeros((1, 2), dtype=np.float32))
+        obs, _, done, _ = vec.step(np.zeros((1, 2), dtype=np.float32))
         raw_obs, start = np.array(obs[:, -4:]), done
     assert np.count_nonzero(agent.model.seen[3][0, :8]) == 0  # the new episode's stack starts from zeros
