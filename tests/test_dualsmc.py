@@ -352,3 +352,21 @@ def test_action_noise_perturbs_the_executed_action_while_learning_but_never_pred
     assert np.corrcoef(executed[:-1, 0], executed[1:, 0])[0, 1] > 0.5
     action, _ = model.predict(np.zeros(4, dtype=np.float32))
     np.testing.assert_array_equal(action, np.zeros(2))
+
+
+def test_a_checkpoint_with_one_optimizer_group_per_network_still_loads(tmp_path) -> None:
+    model = tiny_model()
+    model.learn(30)
+    params = model.get_parameters()
+    optimizer = params["policy.optimizer"]
+    indices = optimizer["param_groups"][0]["params"]
+    split = [indices[:3], indices[3:7], indices[7:]]  # the old layout: several groups covering the same indices
+    optimizer["param_groups"] = [{**optimizer["param_groups"][0], "params": part} for part in split]
+    other = tiny_model(seed=1)
+    other.set_parameters(params)
+    state = other.policy.optimizer.state_dict()
+    assert len(state["param_groups"]) == 1 and state["param_groups"][0]["params"] == indices
+    for i in indices:
+        if i in optimizer["state"]:
+            assert th.equal(state["state"][i]["exp_avg"], optimizer["state"][i]["exp_avg"])
+    assert all(th.equal(a, b) for a, b in zip(model.policy.parameters(), other.policy.parameters(), strict=True))

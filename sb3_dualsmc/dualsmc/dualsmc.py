@@ -799,6 +799,21 @@ class DualSMC(OffPolicyAlgorithm):
         acting += ["last_belief_mean"]
         return [*super()._excluded_save_params(), *acting]
 
+    def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
+        if not isinstance(load_path_or_dict, dict):
+            from stable_baselines3.common.save_util import load_from_zip_file
+
+            _, load_path_or_dict, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)
+        params = dict(load_path_or_dict)
+        optimizer = params.get("policy.optimizer")
+        if optimizer is not None and len(optimizer.get("param_groups", [])) > 1:
+            # Checkpoints of the first sessions kept one parameter group per network, in the order of today's single
+            # group: concatenating their parameter indices restores the same per-parameter Adam state.
+            groups = optimizer["param_groups"]
+            merged = {**groups[0], "params": [i for group in groups for i in group["params"]]}
+            params["policy.optimizer"] = {**optimizer, "param_groups": [merged]}
+        super().set_parameters(params, exact_match=exact_match, device=device)
+
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts = ["policy", "policy.optimizer"]
         tensors: list[str] = []
