@@ -4,10 +4,10 @@ import gymnasium
 from dualsmc_envs.floor_positioning import MAX_EPISODE_STEPS, FloorPositioningEnv
 from dualsmc_envs.wrappers import FullyObserved
 
-__all__ = ["DOMAINS", "FloorPositioningEnv", "FullyObserved", "ModifiedReacherEnv"]
+__all__ = ["DOMAINS", "FloorPositioningEnv", "FullyObserved", "LightDark3DEnv", "ModifiedReacherEnv"]
 
-#: The domains that importing this package registers (LightDark3D-v0 registers on importing dualsmc_envs.light_dark).
-DOMAINS = ("FloorPositioning-v0", "ModifiedReacher-v0")
+#: The domains that importing this package registers.
+DOMAINS = ("FloorPositioning-v0", "ModifiedReacher-v0", "LightDark3D-v0")
 
 if "FloorPositioning-v0" not in gymnasium.registry:
     gymnasium.register(
@@ -23,6 +23,12 @@ if "ModifiedReacher-v0" not in gymnasium.registry:
         entry_point="dualsmc_envs.modified_reacher:ModifiedReacherEnv",
         max_episode_steps=50,  # as Reacher-v5
     )
+if "LightDark3D-v0" not in gymnasium.registry:
+    gymnasium.register(
+        id="LightDark3D-v0",
+        entry_point="dualsmc_envs.light_dark:LightDark3DEnv",
+        max_episode_steps=200,  # dualsmc_envs.light_dark.MAX_EPISODE_STEPS (that module imports MuJoCo)
+    )
 
 
 def __getattr__(name: str):  # lazy access to the MuJoCo environments' classes
@@ -30,4 +36,8 @@ def __getattr__(name: str):  # lazy access to the MuJoCo environments' classes
         from dualsmc_envs.modified_reacher import ModifiedReacherEnv
 
         return ModifiedReacherEnv
+    if name == "LightDark3DEnv":
+        from dualsmc_envs.light_dark import LightDark3DEnv
+
+        return LightDark3DEnv
     raise AttributeError(f"module 'dualsmc_envs' has no attribute {name!r}")

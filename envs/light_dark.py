@@ -839,7 +839,5 @@ def register() -> None:
         gym.register(id=ENV_ID, entry_point="dualsmc_envs.light_dark:LightDark3DEnv", max_episode_steps=MAX_EPISODE_STEPS)
 
 
-# Importing this module registers the env (so `gym.make("dualsmc_envs.light_dark:LightDark3D-v0")` works anywhere).
-# `import dualsmc_envs` does not register it yet: DualSMC has no image policy for it so far, and every registered
-# domain must have a working entry in each of zoo_configs/*.yml.
+# `import dualsmc_envs` registers the env (lazily, by entry point); so does importing this module.
 register()

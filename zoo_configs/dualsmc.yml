@@ -21,9 +21,14 @@ FloorPositioning-v0:
   gamma: 0.95
   tau: 0.005
   buffer_size: 100000
-  learning_starts: 1000
+  learning_starts: 5000    # 5,000 steps (25 episodes) of random actions, plus the noise below
   train_freq: 1
   gradient_steps: 1
+  # Exploration (the paper is silent): temporally correlated Ornstein-Uhlenbeck noise on the executed action while
+  # learning (never in predict). Without it the agent almost never meets the true target and learns nothing: 0 % at
+  # 40,000 steps (docs/results.md); with it the fully observed agent reaches 100 % / 21.4 steps by 15,000 steps.
+  noise_type: "ornstein-uhlenbeck"
+  noise_std: 0.5
 
 # Column C: modified Reacher (paper's Table "Training hyper-parameters", REFERENCE.md section 1). The paper trains for
 # 5,000 episodes of 50 steps (Reacher-v5's time limit, which never terminates early): n_timesteps = 250,000 exactly.
@@ -47,3 +52,29 @@ ModifiedReacher-v0:
   learning_starts: 1000    # 20 episodes of random actions
   train_freq: 1
   gradient_steps: 1
+
+# Column B: 3-D light-dark (LightDark3D-v0, Dict observation: 64x64 image + velocity and orientation). The paper
+# trains for 2,000 episodes of at most 200 steps (n_timesteps = 400,000, an upper bound). Network sizes from the
+# paper's Table "Network details" (REFERENCE.md section 4): one image encoder (Conv 16-32, pool, Conv 64, dropout,
+# FC 64) shared by Z and P, a 2-layer LSTM of 64, 128-wide heads. The replay buffer stores images as uint8: 50,000
+# transitions hold 1.2 GB of images (o and o'), 100,000 would hold 2.5 GB.
+LightDark3D-v0:
+  n_timesteps: !!float 4e5
+  policy: "MultiInputPolicy"
+  learning_rate: !!float 3e-4
+  batch_size: 128
+  n_particles: 100         # K
+  resample_every: 3        # filter resampling every 3 steps
+  proposer_fraction: 0.3   # (K - K') / K
+  top_m: 3                 # M
+  n_trajectories: 10       # N
+  planning_horizon: 10     # H
+  planner_resample_every: 1
+  gamma: 0.95
+  tau: 0.005
+  buffer_size: 50000
+  learning_starts: 2000    # 10 episodes of random actions
+  train_freq: 1
+  gradient_steps: 1
+  discriminator_negatives: 16
+  policy_kwargs: "dict(net_arch=dict(observation_head=[128, 128, 128], proposer_head=[128, 128, 128], transition=[128, 128, 128], critic=[128, 128], actor=[128, 128]), image_feature_dim=64, lstm_hidden_size=64, lstm_layers=2, proposer_noise_dim=64)"

@@ -38,3 +38,18 @@ ModifiedReacher-v0:
   vf_coef: 0.950368
   max_grad_norm: 0.9
   policy_kwargs: "dict(net_arch=[256, 256], lstm_hidden_size=128, n_lstm_layers=1, enable_critic_lstm=True)"
+
+LightDark3D-v0:
+  n_timesteps: !!float 4e5
+  policy: "MultiInputLstmPolicy"
+  n_envs: 8
+  n_steps: 256
+  batch_size: 256
+  n_epochs: 10
+  learning_rate: !!float 3e-4
+  gamma: 0.95
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(net_arch=[128, 128], lstm_hidden_size=64, n_lstm_layers=1, enable_critic_lstm=True)"

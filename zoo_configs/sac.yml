@@ -18,6 +18,9 @@ FloorPositioning-v0:
   gradient_steps: 1
   ent_coef: "auto"
   policy_kwargs: "dict(net_arch=[256, 256])"   # the width of DualSMC's critic and policy (paper's Table "Network details")
+  frame_stack: 4           # SAC sees the last 4 observations (the issue's "SAC with frame stacking")
+  noise_type: "ornstein-uhlenbeck"   # the same exploration noise as DualSMC's entry
+  noise_std: 0.5
 
 # Modified Reacher: SAC sees the joints and the noisy distance to the target but has no memory, so it cannot locate
 # the target. The paper's budget (5,000 episodes of 50 steps) and DualSMC's column C optimisation settings (learning
@@ -35,3 +38,17 @@ ModifiedReacher-v0:
   gradient_steps: 1
   ent_coef: "auto"
   policy_kwargs: "dict(net_arch=[256, 256])"
+
+LightDark3D-v0:
+  n_timesteps: !!float 4e5
+  policy: "MultiInputPolicy"   # SB3's CombinedExtractor: NatureCNN on the image, concatenated with the vector
+  learning_rate: !!float 3e-4
+  batch_size: 128
+  buffer_size: 50000
+  learning_starts: 2000
+  gamma: 0.95
+  tau: 0.005
+  train_freq: 1
+  gradient_steps: 1
+  ent_coef: "auto"
+  policy_kwargs: "dict(net_arch=[128, 128])"

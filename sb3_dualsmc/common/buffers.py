@@ -5,16 +5,16 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
 
 class BeliefReplayBufferSamples(NamedTuple):
     """A batch of B transitions; shapes in brackets."""
 
-    observations: th.Tensor  # o_t (B, obs_dim)
+    observations: th.Tensor | dict[str, th.Tensor]  # o_t (B, obs_dim), or a dict of (B, ...) (images stay uint8)
     actions: th.Tensor  # a_t, scaled to [-1, 1] (B, A)
-    next_observations: th.Tensor  # o_{t+1} (B, obs_dim)
+    next_observations: th.Tensor | dict[str, th.Tensor]  # o_{t+1}
     dones: th.Tensor  # terminal, not truncated (B, 1)
     rewards: th.Tensor  # r_t (B, 1)
     states: th.Tensor  # true s_t (B, D)
@@ -45,44 +45,15 @@ BELIEF_FIELDS = (
 )
 
 
-class BeliefReplayBuffer(ReplayBuffer):
-    """
-    SB3's ``ReplayBuffer`` plus the belief fields of :class:`BeliefReplayBufferSamples`, stored as float32.
+class _BeliefFields:
+    """The belief fields of :class:`BeliefReplayBufferSamples` (float32 arrays beside SB3's) and their staging."""
 
-    Write the belief of the current transitions with :meth:`stage` before SB3 calls :meth:`add` (which advances
-    ``pos``); ``add`` refuses a transition whose belief was not staged.
+    buffer_size: int
+    n_envs: int
+    pos: int
+    to_torch: Any
 
-    :param buffer_size: maximum number of transitions (over all envs)
-    :param observation_space: the observation space
-    :param action_space: the action space
-    :param state_dim: D, the size of the true state
-    :param n_particles: K
-    :param top_m: M
-    :param lstm_shape: (layers, hidden) of the observation model's LSTM
-    :param device: where sampled batches go
-    :param n_envs: number of parallel environments
-    :param optimize_memory_usage: not supported (the belief fields have no ``next`` counterpart to share)
-    :param handle_timeout_termination: treat truncations as non-terminal (SB3's default)
-    """
-
-    def __init__(
-        self,
-        buffer_size: int,
-        observation_space: spaces.Space,
-        action_space: spaces.Space,
-        device: th.device | str = "auto",
-        n_envs: int = 1,
-        optimize_memory_usage: bool = False,
-        handle_timeout_termination: bool = True,
-        *,
-        state_dim: int,
-        n_particles: int,
-        top_m: int,
-        lstm_shape: tuple[int, int],
-    ) -> None:
-        if optimize_memory_usage:
-            raise ValueError("BeliefReplayBuffer does not support optimize_memory_usage=True")
-        super().__init__(buffer_size, observation_space, action_space, device, n_envs, False, handle_timeout_termination)
+    def _init_belief_fields(self, state_dim: int, n_particles: int, top_m: int, lstm_shape: tuple[int, int]) -> None:
         size, e = self.buffer_size, self.n_envs
         shapes = {
             "states": (state_dim,),
@@ -115,10 +86,63 @@ class BeliefReplayBuffer(ReplayBuffer):
             getattr(self, name)[self.pos] = value
         self._staged = True
 
-    def add(self, obs: Any, next_obs: Any, action: Any, reward: Any, done: Any, infos: list[dict[str, Any]]) -> None:
+    def _check_staged(self) -> None:
         if not self._staged:
-            raise RuntimeError("BeliefReplayBuffer.add() called before stage(): the transition's belief is missing")
+            raise RuntimeError(f"{type(self).__name__}.add() called before stage(): the transition's belief is missing")
         self._staged = False
+
+    def _belief_samples(self, batch_inds: np.ndarray, env_indices: np.ndarray) -> list[th.Tensor]:
+        return [self.to_torch(getattr(self, name)[batch_inds, env_indices]) for name in BELIEF_FIELDS]
+
+
+_BUFFER_PARAMS_DOC = """
+    :param buffer_size: maximum number of transitions (over all envs)
+    :param observation_space: the observation space
+    :param action_space: the action space
+    :param device: where sampled batches go
+    :param n_envs: number of parallel environments
+    :param optimize_memory_usage: not supported (the belief fields have no ``next`` counterpart to share)
+    :param handle_timeout_termination: treat truncations as non-terminal (SB3's default)
+    :param state_dim: D, the size of the true state
+    :param n_particles: K
+    :param top_m: M
+    :param lstm_shape: (layers, hidden) of the observation model's LSTM
+"""
+
+
+class BeliefReplayBuffer(_BeliefFields, ReplayBuffer):
+    __doc__ = (
+        """
+    SB3's ``ReplayBuffer`` plus the belief fields of :class:`BeliefReplayBufferSamples`, stored as float32.
+
+    Write the belief of the current transitions with :meth:`stage` before SB3 calls :meth:`add` (which advances
+    ``pos``); ``add`` refuses a transition whose belief was not staged.
+"""
+        + _BUFFER_PARAMS_DOC
+    )
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        *,
+        state_dim: int,
+        n_particles: int,
+        top_m: int,
+        lstm_shape: tuple[int, int],
+    ) -> None:
+        if optimize_memory_usage:
+            raise ValueError(f"{type(self).__name__} does not support optimize_memory_usage=True")
+        super().__init__(buffer_size, observation_space, action_space, device, n_envs, False, handle_timeout_termination)
+        self._init_belief_fields(state_dim, n_particles, top_m, lstm_shape)
+
+    def add(self, obs: Any, next_obs: Any, action: Any, reward: Any, done: Any, infos: list[dict[str, Any]]) -> None:
+        self._check_staged()
         super().add(obs, next_obs, action, reward, done, infos)
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> BeliefReplayBufferSamples:  # type: ignore[override]
@@ -130,5 +154,56 @@ class BeliefReplayBuffer(ReplayBuffer):
             (self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])).reshape(-1, 1),
             self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env),
         ]
-        data += [getattr(self, name)[batch_inds, env_indices] for name in BELIEF_FIELDS]
-        return BeliefReplayBufferSamples(*tuple(map(self.to_torch, data)))
+        return BeliefReplayBufferSamples(*map(self.to_torch, data), *self._belief_samples(batch_inds, env_indices))
+
+
+class BeliefDictReplayBuffer(_BeliefFields, DictReplayBuffer):
+    __doc__ = (
+        """
+    SB3's ``DictReplayBuffer`` (each observation key stored with its own dtype: images as uint8) plus the belief fields
+    of :class:`BeliefReplayBufferSamples`; staged as :class:`BeliefReplayBuffer`.
+"""
+        + _BUFFER_PARAMS_DOC
+    )
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Dict,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        *,
+        state_dim: int,
+        n_particles: int,
+        top_m: int,
+        lstm_shape: tuple[int, int],
+    ) -> None:
+        if optimize_memory_usage:
+            raise ValueError(f"{type(self).__name__} does not support optimize_memory_usage=True")
+        super().__init__(buffer_size, observation_space, action_space, device, n_envs, False, handle_timeout_termination)
+        self._init_belief_fields(state_dim, n_particles, top_m, lstm_shape)
+
+    def add(self, obs: Any, next_obs: Any, action: Any, reward: Any, done: Any, infos: list[dict[str, Any]]) -> None:
+        self._check_staged()
+        super().add(obs, next_obs, action, reward, done, infos)
+
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> BeliefReplayBufferSamples:  # type: ignore[override]
+        env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
+
+        def observations(store: dict[str, np.ndarray]) -> dict[str, th.Tensor]:
+            batch = self._normalize_obs({key: obs[batch_inds, env_indices] for key, obs in store.items()}, env)
+            return {key: self.to_torch(obs) for key, obs in batch.items()}
+
+        dones = self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])
+        rewards = self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env)
+        return BeliefReplayBufferSamples(
+            observations(self.observations),
+            self.to_torch(self.actions[batch_inds, env_indices]),
+            observations(self.next_observations),
+            self.to_torch(dones.reshape(-1, 1)),
+            self.to_torch(rewards),
+            *self._belief_samples(batch_inds, env_indices),
+        )

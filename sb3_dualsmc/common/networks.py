@@ -126,17 +126,101 @@ class StateNormalizer(nn.Module):
         return th.clamp(state, self.low, self.high) if self.bounded else state
 
 
+Observation = th.Tensor | dict[str, th.Tensor]
+"""A batch of observations: a (B, obs_dim) tensor, or a dict of (B, ...) tensors for a ``Dict`` observation space."""
+
+
+def observation_batch_size(obs: Observation) -> int:
+    """B, the number of observations in a batch."""
+    return next(iter(obs.values())).shape[0] if isinstance(obs, dict) else obs.shape[0]
+
+
+class ImageEncoder(nn.Module):
+    """
+    The paper's light-dark image encoder (Table "Network details"): Conv2d(16, 3×3, stride 2) → ReLU → Conv2d(32, 3×3,
+    stride 2) → ReLU → MaxPool(2) → Conv2d(64, 3×3) → ReLU → Dropout(0.2) → FC ``feature_dim`` → ReLU.
+
+    :param image_shape: (channels, height, width) of the image; uint8 images are scaled to [0, 1] here
+    :param feature_dim: size of the output feature
+    :param dropout: dropout probability after the last convolution
+    """
+
+    def __init__(self, image_shape: tuple[int, int, int], feature_dim: int = 64, dropout: float = 0.2) -> None:
+        super().__init__()
+        channels = image_shape[0]
+        self.convs = nn.Sequential(
+            nn.Conv2d(channels, 16, 3, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(16, 32, 3, stride=2),
+            nn.ReLU(),
+            nn.MaxPool2d(2),
+            nn.Conv2d(32, 64, 3),
+            nn.ReLU(),
+            nn.Dropout(dropout),
+            nn.Flatten(),
+        )
+        with th.no_grad():
+            n_flat = self.convs(th.zeros(1, *image_shape)).shape[-1]
+        self.fc = nn.Sequential(nn.Linear(n_flat, feature_dim), nn.ReLU())
+        self.output_dim = feature_dim
+
+    def forward(self, image: th.Tensor) -> th.Tensor:
+        """
+        :param image: images, shape (B, C, H, W), uint8 in [0, 255] or float in [0, 1]
+        :return: features, shape (B, feature_dim)
+        """
+        x = image.float() / 255.0 if image.dtype == th.uint8 else image
+        return self.fc(self.convs(x))
+
+
+class DictObservationEncoder(nn.Module):
+    """
+    Encodes a ``Dict`` observation with one image and any number of flat vectors: the image through an
+    :class:`ImageEncoder` (which may be shared with another network), concatenated with the vectors.
+
+    :param image_key: the key of the image
+    :param vector_keys: the keys of the flat vectors, in the order they are concatenated
+    :param image_encoder: the image encoder
+    :param vector_dim: total size of the vectors
+    :param detach_image: stop gradients into the image encoder (for a network that only reads a shared encoder)
+    """
+
+    def __init__(
+        self, image_key: str, vector_keys: list[str], image_encoder: ImageEncoder, vector_dim: int, detach_image: bool = False
+    ) -> None:
+        super().__init__()
+        self.image_key, self.vector_keys = image_key, list(vector_keys)
+        self.image_encoder = image_encoder
+        self.detach_image = detach_image
+        self.output_dim = image_encoder.output_dim + vector_dim
+
+    def forward(self, obs: dict[str, th.Tensor], image_feature: th.Tensor | None = None) -> th.Tensor:
+        """
+        :param obs: the observation batch
+        :param image_feature: the image encoder's output for ``obs``, when the caller already has it (no recompute)
+        :return: features, shape (B, output_dim)
+        """
+        if image_feature is None:
+            image_feature = self.image_encoder(obs[self.image_key])
+        if self.detach_image:
+            image_feature = image_feature.detach()
+        vectors = [obs[key].float().flatten(1) for key in self.vector_keys]
+        return th.cat([image_feature, *vectors], dim=-1)
+
+
 class RecurrentObservationEncoder(nn.Module):
     """
-    An MLP encoder of the observation followed by a multi-layer LSTM that runs over the episode (its hidden state is
+    An encoder of the observation (an MLP on a flat observation, or a given module such as a
+    :class:`DictObservationEncoder`) followed by a multi-layer LSTM that runs over the episode (its hidden state is
     part of the belief). Shared by :class:`ObservationModel` and :class:`LSTMStateEstimator`, which add a head.
 
-    :param obs_dim: size of the flat observation
+    :param obs_dim: size of the flat observation (ignored with ``encoder``)
     :param normalizer: the state normaliser
-    :param encoder_arch: hidden widths of the observation encoder
-    :param feature_dim: size of the encoder's output, fed to the LSTM
+    :param encoder_arch: hidden widths of the observation encoder (ignored with ``encoder``)
+    :param feature_dim: size of the encoder's output, fed to the LSTM (``encoder.output_dim`` with ``encoder``)
     :param lstm_hidden_size: width of the LSTM
     :param lstm_layers: number of stacked LSTM layers
+    :param encoder: a module mapping an observation batch to (B, ``encoder.output_dim``) features, instead of the MLP
     """
 
     def __init__(
@@ -147,10 +231,14 @@ class RecurrentObservationEncoder(nn.Module):
         feature_dim: int,
         lstm_hidden_size: int,
         lstm_layers: int,
+        encoder: nn.Module | None = None,
     ) -> None:
         super().__init__()
         self.normalizer = normalizer
-        self.encoder = nn.Sequential(mlp(obs_dim, encoder_arch, feature_dim), nn.ReLU())
+        if encoder is None:
+            self.encoder: nn.Module = nn.Sequential(mlp(obs_dim, encoder_arch, feature_dim), nn.ReLU())
+        else:
+            self.encoder, feature_dim = encoder, int(encoder.output_dim)
         self.lstm = nn.LSTM(feature_dim, lstm_hidden_size, num_layers=lstm_layers, batch_first=True)
         self.lstm_layers = lstm_layers
         self.lstm_hidden_size = lstm_hidden_size
@@ -160,16 +248,24 @@ class RecurrentObservationEncoder(nn.Module):
         zeros = th.zeros(batch_size, self.lstm_layers, self.lstm_hidden_size, device=device)
         return zeros, zeros.clone()
 
-    def encode(self, obs: th.Tensor, hidden: tuple[th.Tensor, th.Tensor]) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
+    def image_feature(self, obs: Observation) -> th.Tensor | None:
+        """The image encoder's output for ``obs`` (to hand to a network that shares the encoder), None without one."""
+        encoder = getattr(self.encoder, "image_encoder", None)
+        return encoder(obs[self.encoder.image_key]) if encoder is not None and isinstance(obs, dict) else None
+
+    def encode(
+        self, obs: Observation, hidden: tuple[th.Tensor, th.Tensor], image_feature: th.Tensor | None = None
+    ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
         """
         One LSTM step on the observation.
 
-        :param obs: observations, shape (B, obs_dim)
+        :param obs: observations, shape (B, obs_dim), or a dict of (B, ...) tensors
         :param hidden: LSTM state (h, c) before o_t, each (B, layers, hidden)
+        :param image_feature: :meth:`image_feature` of ``obs``, when the caller already computed it
         :return: the feature of o_t, shape (B, hidden), and the LSTM state after o_t
         """
         h, c = hidden
-        x = self.encoder(obs)
+        x = self.encoder(obs, image_feature) if isinstance(self.encoder, DictObservationEncoder) else self.encoder(obs)
         h_new, c_new = [], []
         # nn.LSTM's equations for one step, written out on its own parameters (same state dict): for a single step
         # this is ~2.5x faster than the fused kernel when acting and ~1.5x in training (fewer layout conversions).
@@ -202,6 +298,7 @@ class ObservationModel(RecurrentObservationEncoder):
     :param lstm_hidden_size: width of the LSTM
     :param lstm_layers: number of stacked LSTM layers
     :param head_arch: hidden widths of the scoring head
+    :param encoder: the observation encoder instead of the MLP (see :class:`RecurrentObservationEncoder`)
     """
 
     def __init__(
@@ -213,8 +310,9 @@ class ObservationModel(RecurrentObservationEncoder):
         lstm_hidden_size: int,
         lstm_layers: int,
         head_arch: list[int],
+        encoder: nn.Module | None = None,
     ) -> None:
-        super().__init__(obs_dim, normalizer, encoder_arch, feature_dim, lstm_hidden_size, lstm_layers)
+        super().__init__(obs_dim, normalizer, encoder_arch, feature_dim, lstm_hidden_size, lstm_layers, encoder)
         self.head = SplitInputMLP(lstm_hidden_size, normalizer.center.shape[0], head_arch, 1)
 
     def logits(self, features: th.Tensor, states: th.Tensor, frozen: bool = False) -> th.Tensor:
@@ -238,12 +336,14 @@ class Proposer(nn.Module):
     Outputs are squashed into the state space's bounds (tanh, then the inverse of the state normaliser) where the
     state space is bounded.
 
-    :param obs_dim: size of the flat observation
+    :param obs_dim: size of the flat observation (ignored with ``encoder``)
     :param normalizer: the state normaliser
-    :param encoder_arch: hidden widths of the observation encoder
-    :param feature_dim: size of the observation feature
+    :param encoder_arch: hidden widths of the observation encoder (ignored with ``encoder``)
+    :param feature_dim: size of the observation feature (``encoder.output_dim`` with ``encoder``)
     :param noise_dim: size of ε
     :param head_arch: hidden widths of the head that maps (feature, ε) to a state
+    :param encoder: a module mapping an observation batch to features, instead of the MLP (e.g. a
+        :class:`DictObservationEncoder` reading an image encoder shared with Z)
     """
 
     def __init__(
@@ -254,23 +354,36 @@ class Proposer(nn.Module):
         feature_dim: int,
         noise_dim: int,
         head_arch: list[int],
+        encoder: nn.Module | None = None,
     ) -> None:
         super().__init__()
         self.normalizer = normalizer
         self.noise_dim = noise_dim
         state_dim = normalizer.center.shape[0]
-        self.encoder = nn.Sequential(mlp(obs_dim, encoder_arch, feature_dim), nn.ReLU())
+        if encoder is None:
+            self.encoder: nn.Module = nn.Sequential(mlp(obs_dim, encoder_arch, feature_dim), nn.ReLU())
+        else:
+            self.encoder, feature_dim = encoder, int(encoder.output_dim)
         self.head = SplitInputMLP(feature_dim, noise_dim, head_arch, state_dim)
 
-    def forward(self, obs: th.Tensor, n_samples: int, generator: th.Generator | None = None) -> th.Tensor:
+    def forward(
+        self,
+        obs: Observation,
+        n_samples: int,
+        generator: th.Generator | None = None,
+        image_feature: th.Tensor | None = None,
+    ) -> th.Tensor:
         """
-        :param obs: observations, shape (B, obs_dim)
+        :param obs: observations, shape (B, obs_dim), or a dict of (B, ...) tensors
         :param n_samples: proposals per observation
         :param generator: source of ε (the global RNG when None)
+        :param image_feature: the shared image encoder's output for ``obs``, when the caller already computed it
         :return: proposed states, shape (B, n_samples, state_dim)
         """
-        feature = self.encoder(obs)
-        noise = th.randn(obs.shape[0], n_samples, self.noise_dim, device=obs.device, generator=generator, dtype=feature.dtype)
+        encoder = self.encoder
+        feature = encoder(obs, image_feature) if isinstance(encoder, DictObservationEncoder) else encoder(obs)
+        n = feature.shape[0]
+        noise = th.randn(n, n_samples, self.noise_dim, device=feature.device, generator=generator, dtype=feature.dtype)
         out = self.head(feature, noise)
         if self.normalizer.bounded:
             out = self.normalizer.denormalize(th.tanh(out))
@@ -436,6 +549,7 @@ class LSTMStateEstimator(RecurrentObservationEncoder):
     :param lstm_hidden_size: width of the LSTM
     :param lstm_layers: depth of the LSTM
     :param head_arch: hidden widths of the regression head
+    :param encoder: the observation encoder instead of the MLP (see :class:`RecurrentObservationEncoder`)
     """
 
     def __init__(
@@ -447,8 +561,9 @@ class LSTMStateEstimator(RecurrentObservationEncoder):
         lstm_hidden_size: int,
         lstm_layers: int,
         head_arch: list[int],
+        encoder: nn.Module | None = None,
     ) -> None:
-        super().__init__(obs_dim, normalizer, encoder_arch, feature_dim, lstm_hidden_size, lstm_layers)
+        super().__init__(obs_dim, normalizer, encoder_arch, feature_dim, lstm_hidden_size, lstm_layers, encoder)
         self.head = mlp(lstm_hidden_size, head_arch, normalizer.center.shape[0])
 
     def estimate(self, features: th.Tensor) -> th.Tensor:

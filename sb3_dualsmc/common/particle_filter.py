@@ -14,6 +14,7 @@ Shapes: E environments, K particles, D state dimensions, M top particles.
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -163,6 +164,7 @@ class ParticleFilter:
         self.resample_threshold = resample_threshold
         self.proposer_decay = proposer_decay
         self.observation_model = observation_model
+        self._image_feature: tuple[Any, th.Tensor] | None = None  # (o_t, its shared image feature), see update()
         self.proposer = proposer
         self.transition = transition
         self.prior = prior
@@ -200,9 +202,15 @@ class ParticleFilter:
         belief mean (line 5) and the top-M particles (line 6).
 
         :param belief: the belief whose particles were predicted to time t
-        :param obs: o_t, shape (E, obs_dim)
+        :param obs: o_t, shape (E, obs_dim), or a dict of (E, ...) tensors
         """
-        features, hidden = self.observation_model.encode(obs, belief.hidden)
+        # an image encoder that Z shares with P runs once per observation: kept for the resampling of the same o_t
+        image_feature = self.observation_model.image_feature(obs) if isinstance(obs, dict) else None
+        self._image_feature = (obs, image_feature) if image_feature is not None else None
+        if image_feature is None:
+            features, hidden = self.observation_model.encode(obs, belief.hidden)
+        else:
+            features, hidden = self.observation_model.encode(obs, belief.hidden, image_feature)
         log_z = th.nn.functional.logsigmoid(self.observation_model.logits(features, belief.particles))
         log_weights, degenerate = rs.normalize_log_weights(belief.log_weights + log_z)
         weights = log_weights.exp()
@@ -228,11 +236,13 @@ class ParticleFilter:
         weight and K − K' proposed by P_φ(o_t, ε); all weights uniform afterwards.
 
         :param belief: the weighted belief at time t
-        :param obs: o_t, shape (E, obs_dim), for the proposer
+        :param obs: o_t, shape (E, obs_dim) or a dict of (E, ...) tensors, for the proposer
         """
         due = self.is_due(belief)
         if not bool(due.any()):
             return belief
+        cached = self._image_feature
+        extra = (cached[1],) if cached is not None and cached[0] is obs else ()  # the shared image feature of o_t
         weights, dim = belief.log_weights.exp(), belief.particles.shape[-1]
         if self.proposer_decay == 1.0 or self.n_proposed == 0:  # constant share: K' drawn by weight, K − K' proposed
             n_kept = self.n_particles - self.n_proposed
@@ -242,7 +252,7 @@ class ParticleFilter:
                 parts.append(belief.particles.gather(1, ancestors.unsqueeze(-1).expand(-1, -1, dim)))
             if self.n_proposed > 0:
                 assert self.proposer is not None
-                parts.append(self.proposer(obs, self.n_proposed, generator))
+                parts.append(self.proposer(obs, self.n_proposed, generator, *extra))
             particles = th.cat(parts, dim=1) if len(parts) > 1 else parts[0]
         else:  # decaying share: K − K'_e differs per environment; slots j >= K'_e take proposals
             assert self.proposer is not None
@@ -254,7 +264,7 @@ class ParticleFilter:
             order = th.rand(ancestors.shape, device=ancestors.device, generator=generator).argsort(dim=1)
             ancestors = ancestors.gather(1, order)
             kept = belief.particles.gather(1, ancestors.unsqueeze(-1).expand(-1, -1, dim))
-            proposals = self.proposer(obs, self.n_proposed, generator)
+            proposals = self.proposer(obs, self.n_proposed, generator, *extra)
             slot = th.arange(self.n_particles, device=ancestors.device).unsqueeze(0)
             which = (slot - n_kept).clamp(0, self.n_proposed - 1)
             proposed = proposals.gather(1, which.unsqueeze(-1).expand(-1, -1, dim))

@@ -15,7 +15,8 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
-from sb3_dualsmc.common.buffers import BeliefReplayBuffer
+from sb3_dualsmc.common.buffers import BeliefDictReplayBuffer, BeliefReplayBuffer
+from sb3_dualsmc.common.networks import Observation
 from sb3_dualsmc.common.particle_filter import (
     Belief,
     BeliefSummary,
@@ -26,7 +27,7 @@ from sb3_dualsmc.common.particle_filter import (
 )
 from sb3_dualsmc.common.planner import PlanResult, SMCPlanner
 from sb3_dualsmc.common.resampling import normalize_log_weights
-from sb3_dualsmc.dualsmc.policies import DualSMCPolicy, MlpPolicy
+from sb3_dualsmc.dualsmc.policies import CnnPolicy, DualSMCPolicy, MlpPolicy, MultiInputPolicy
 
 SelfDualSMC = TypeVar("SelfDualSMC", bound="DualSMC")
 
@@ -133,7 +134,11 @@ class DualSMC(OffPolicyAlgorithm):
     :param _init_setup_model: build the networks now (False when loading)
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+        "CnnPolicy": CnnPolicy,
+    }
     policy: DualSMCPolicy
     replay_buffer: BeliefReplayBuffer
 
@@ -342,7 +347,8 @@ class DualSMC(OffPolicyAlgorithm):
                 proposer_decay=self.proposer_decay,
             )
         if self.replay_buffer is None:
-            self.replay_buffer = BeliefReplayBuffer(
+            buffer_class = BeliefDictReplayBuffer if isinstance(self.observation_space, spaces.Dict) else BeliefReplayBuffer
+            self.replay_buffer = buffer_class(
                 self.buffer_size,
                 self.observation_space,
                 self.action_space,
@@ -475,7 +481,10 @@ class DualSMC(OffPolicyAlgorithm):
             states.append(np.asarray(info["state"], dtype=np.float32).reshape(self.state_space.shape))
         return np.stack(states)
 
-    def _obs_tensor(self, obs: np.ndarray) -> th.Tensor:
+    def _obs_tensor(self, obs: np.ndarray | dict[str, np.ndarray]) -> Observation:
+        """A batch of observations as the networks take it: (n, obs_dim) float32, or a dict (images kept uint8)."""
+        if isinstance(obs, dict):
+            return {key: th.as_tensor(np.asarray(value), device=self.device) for key, value in obs.items()}
         return th.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device).reshape(len(obs), -1)
 
     def _setup_learn(
@@ -522,12 +531,19 @@ class DualSMC(OffPolicyAlgorithm):
         infos: list[dict[str, Any]],
     ) -> None:
         assert self._belief is not None and self._summary is not None and self._last_states is not None
-        assert self._last_obs is not None and isinstance(replay_buffer, BeliefReplayBuffer)
+        assert self._last_obs is not None and isinstance(replay_buffer, BeliefReplayBuffer | BeliefDictReplayBuffer)
         next_states = self._true_states(infos, "step")
-        next_obs = np.array(new_obs, dtype=np.float32, copy=True)
-        for i, done in enumerate(dones):
-            if done and infos[i].get("terminal_observation") is not None:
-                next_obs[i] = infos[i]["terminal_observation"]
+        if isinstance(new_obs, dict):
+            next_obs: Any = {key: np.array(value, copy=True) for key, value in new_obs.items()}
+            for i, done in enumerate(dones):
+                if done and infos[i].get("terminal_observation") is not None:
+                    for key in next_obs:
+                        next_obs[key][i] = infos[i]["terminal_observation"][key]
+        else:
+            next_obs = np.array(new_obs, dtype=np.float32, copy=True)
+            for i, done in enumerate(dones):
+                if done and infos[i].get("terminal_observation") is not None:
+                    next_obs[i] = infos[i]["terminal_observation"]
         filt, summary = self.particle_filter, self._summary
         with th.inference_mode():
             # Algorithm 1, lines 9-13: resample and propose with o_t, advance by the executed a_t ...
@@ -594,10 +610,11 @@ class DualSMC(OffPolicyAlgorithm):
             keep = th.rand(particles.shape[:2], device=self.device).topk(n_k, dim=1).indices
             particles = particles.gather(1, keep.unsqueeze(-1).expand(-1, -1, particles.shape[-1]))
         with th.autocast(self.device.type, dtype=self._autocast_dtype or th.float32, enabled=self._autocast_dtype is not None):
-            features, _ = z_model.encode(data.observations, (data.hidden_h, data.hidden_c))
+            image_feature = z_model.image_feature(data.observations)  # an image encoder shared with P runs once
+            features, _ = z_model.encode(data.observations, (data.hidden_h, data.hidden_c), image_feature)
             candidates = [data.states.unsqueeze(1), particles]
             if proposer is not None:
-                proposals = proposer(data.observations, n_k)
+                proposals = proposer(data.observations, n_k, image_feature=image_feature)
                 candidates.append(proposals.detach())
             logits = z_model.logits(features, th.cat(candidates, dim=1)).float()
             if proposer is not None and self.proposer_loss == "adversarial":  # scored by Z, parameters frozen
@@ -700,13 +717,33 @@ class DualSMC(OffPolicyAlgorithm):
             self.logger.record(f"train/{name}", float(np.mean(values)))
 
     # --- acting as a user does -----------------------------------------------------------------------------------
-    def _check_observation(self, observation: Any) -> tuple[np.ndarray, bool]:
-        if isinstance(observation, dict) or not isinstance(observation, np.ndarray | list | tuple | th.Tensor):
-            raise TypeError(f"DualSMC.predict expects a numpy array observation, got {type(observation).__name__}")
+    def _check_observation(self, observation: Any) -> tuple[np.ndarray | dict[str, np.ndarray], bool]:
+        """Validate an observation (or a batch) against the observation space; return it batched, and whether it was."""
+        if isinstance(self.observation_space, spaces.Dict):
+            if not isinstance(observation, dict) or set(observation) != set(self.observation_space.spaces):
+                got = sorted(observation) if isinstance(observation, dict) else type(observation).__name__
+                raise TypeError(
+                    f"DualSMC.predict expects a dict observation with keys {sorted(self.observation_space.spaces)}, got {got}"
+                )
+            checked = {key: self._check_array(observation[key], self.observation_space[key], key) for key in observation}
+            flags = {vectorized for _, vectorized in checked.values()}
+            sizes = {array.shape[0] for array, _ in checked.values()}
+            if len(flags) != 1 or len(sizes) != 1:
+                raise ValueError("The observation's keys disagree on the batch size (some batched, some not)")
+            return {key: array for key, (array, _) in checked.items()}, flags.pop()
+        if isinstance(observation, dict):
+            raise TypeError(f"DualSMC.predict expects a numpy array observation for {self.observation_space}, got a dict")
+        array, vectorized = self._check_array(observation, self.observation_space, "observation")
+        return array.astype(np.float32), vectorized
+
+    @staticmethod
+    def _check_array(observation: Any, space: spaces.Space, name: str) -> tuple[np.ndarray, bool]:
+        if not isinstance(observation, np.ndarray | list | tuple | th.Tensor):
+            raise TypeError(f"DualSMC.predict expects a numpy array for {name}, got {type(observation).__name__}")
         obs = np.asarray(observation.cpu() if isinstance(observation, th.Tensor) else observation)
         if not (np.issubdtype(obs.dtype, np.floating) or np.issubdtype(obs.dtype, np.integer)):
-            raise TypeError(f"Observation has dtype {obs.dtype}; expected a numeric array like {self.observation_space.dtype}")
-        shape = self.observation_space.shape
+            raise TypeError(f"{name} has dtype {obs.dtype}; expected a numeric array like {space.dtype}")
+        shape = space.shape
         if obs.shape == shape:
             vectorized = False
             obs = obs[None]
@@ -714,12 +751,12 @@ class DualSMC(OffPolicyAlgorithm):
             vectorized = True
         else:
             raise ValueError(
-                f"Observation has shape {obs.shape}; expected {shape} or (n_envs, {', '.join(map(str, shape))}) "
-                f"for the observation space {self.observation_space}"
+                f"{name} has shape {obs.shape}; expected {shape} or (n_envs, {', '.join(map(str, shape))}) "
+                f"for the space {space}"
             )
-        if not np.all(np.isfinite(obs)):
-            raise ValueError("Observation contains NaN or inf")
-        return obs.astype(np.float32), vectorized
+        if np.issubdtype(obs.dtype, np.floating) and not np.all(np.isfinite(obs)):
+            raise ValueError(f"{name} contains NaN or inf")
+        return obs.astype(space.dtype, copy=False), vectorized
 
     def _belief_from_state(self, state: Any, n_envs: int) -> Belief:
         model = self.policy.observation_model
@@ -764,7 +801,7 @@ class DualSMC(OffPolicyAlgorithm):
         :return: the action (unscaled to the action space) and the next belief state
         """
         obs, vectorized = self._check_observation(observation)
-        n_envs = obs.shape[0]
+        n_envs = next(iter(obs.values())).shape[0] if isinstance(obs, dict) else obs.shape[0]
         self.policy.set_training_mode(False)
         with th.inference_mode():
             generator = None

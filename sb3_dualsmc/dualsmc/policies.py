@@ -11,6 +11,8 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_dualsmc.common.networks import (
     BeliefActor,
+    DictObservationEncoder,
+    ImageEncoder,
     LSTMStateEstimator,
     ObservationModel,
     Proposer,
@@ -37,7 +39,13 @@ class DualSMCPolicy(BasePolicy):
     predicts the reward), twin critic Q with a target copy, and the belief policy π. Acting (filtering and planning)
     is the algorithm's job: use :meth:`sb3_dualsmc.DualSMC.predict`.
 
-    :param observation_space: the (flat ``Box``) observation space
+    Observations are either a flat ``Box`` (Z and P each encode it with an MLP, as the paper's floor positioning) or a
+    ``Dict`` of one image (a (C, H, W) ``Box``, uint8 in the replay buffer) and flat vectors, as the 3-D light-dark
+    domain: then one :class:`ImageEncoder` (the paper's convolutions) is shared by Z and P and computed once per
+    observation; Z trains it (P reads its features detached, so that the generator does not pull the encoder that the
+    discriminator relies on), and the vectors are concatenated to its output.
+
+    :param observation_space: the observation space: a flat ``Box``, or a ``Dict`` of one image and flat ``Box`` es
     :param action_space: the ``Box`` action space
     :param lr_schedule: learning rate schedule (the initial value is used for every optimizer)
     :param state_space: the true state's space (a ``Box``), taken from the environment
@@ -48,6 +56,7 @@ class DualSMCPolicy(BasePolicy):
     :param lstm_layers: depth of Z's LSTM
     :param proposer_feature_dim: size of P's observation feature
     :param proposer_noise_dim: size of P's noise ε
+    :param image_feature_dim: size of the shared image encoder's output (``Dict`` observations)
     :param use_proposer: build P (False for the "DualSMC w/o proposer" ablation)
     :param use_lstm_filter: also build the LSTM state estimator of the "LSTM filter" baseline
     :param n_critics: number of Q-networks
@@ -68,6 +77,7 @@ class DualSMCPolicy(BasePolicy):
         lstm_layers: int = 2,
         proposer_feature_dim: int = 64,
         proposer_noise_dim: int = 64,
+        image_feature_dim: int = 64,
         use_proposer: bool = True,
         use_lstm_filter: bool = False,
         n_critics: int = 2,
@@ -84,8 +94,7 @@ class DualSMCPolicy(BasePolicy):
         )
         if state_space is None:
             raise ValueError("DualSMCPolicy needs the state space (a gymnasium.spaces.Box)")
-        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
-            raise ValueError(f"MlpPolicy needs a flat Box observation space, got {observation_space}")
+        self.image_key, self.vector_keys = self._split_observation_space(observation_space)
         self.state_space = state_space
         self.top_m = top_m
         self.net_arch = self._resolve_net_arch(net_arch)
@@ -94,10 +103,26 @@ class DualSMCPolicy(BasePolicy):
         self.lstm_layers = lstm_layers
         self.proposer_feature_dim = proposer_feature_dim
         self.proposer_noise_dim = proposer_noise_dim
+        self.image_feature_dim = image_feature_dim
         self.use_proposer = use_proposer
         self.use_lstm_filter = use_lstm_filter
         self.n_critics = n_critics
         self._build(lr_schedule)
+
+    @staticmethod
+    def _split_observation_space(space: spaces.Space) -> tuple[str | None, list[str]]:
+        """(image key, vector keys) of a ``Dict`` space; (None, []) for a flat ``Box``; a clear error otherwise."""
+        if isinstance(space, spaces.Box) and len(space.shape) == 1:
+            return None, []
+        if isinstance(space, spaces.Dict):
+            images = [k for k, sub in space.spaces.items() if isinstance(sub, spaces.Box) and len(sub.shape) == 3]
+            vectors = [k for k, sub in space.spaces.items() if isinstance(sub, spaces.Box) and len(sub.shape) == 1]
+            if len(images) == 1 and len(images) + len(vectors) == len(space.spaces):
+                return images[0], vectors
+        raise ValueError(
+            "DualSMCPolicy needs a flat Box observation space, or a Dict of exactly one (C, H, W) image Box and flat "
+            f"Box vectors; got {space}"
+        )
 
     @staticmethod
     def _resolve_net_arch(net_arch: list[int] | dict[str, list[int]] | None) -> dict[str, list[int]]:
@@ -110,11 +135,23 @@ class DualSMCPolicy(BasePolicy):
             raise ValueError(f"Unknown net_arch keys {sorted(unknown)}; valid keys: {sorted(DEFAULT_NET_ARCH)}")
         return {**copy.deepcopy(DEFAULT_NET_ARCH), **{k: list(v) for k, v in net_arch.items()}}
 
+    def _dict_encoder(self, detach_image: bool) -> DictObservationEncoder:
+        assert self.image_key is not None
+        vector_dim = sum(int(np.prod(self.observation_space[k].shape)) for k in self.vector_keys)
+        return DictObservationEncoder(self.image_key, self.vector_keys, self.image_encoder, vector_dim, detach_image)
+
     def _build(self, lr_schedule: Schedule) -> None:
-        obs_dim = int(np.prod(self.observation_space.shape))
         action_dim = int(np.prod(self.action_space.shape))
         arch = self.net_arch
         self.normalizer = StateNormalizer(self.state_space)
+        obs_dim = 0
+        z_encoder = p_encoder = lstm_encoder = None
+        if self.image_key is None:
+            obs_dim = int(np.prod(self.observation_space.shape))
+        else:  # one image encoder, trained by Z (or by the LSTM filter), read by P
+            self.image_encoder = ImageEncoder(self.observation_space[self.image_key].shape, self.image_feature_dim)
+            z_encoder, p_encoder = self._dict_encoder(False), self._dict_encoder(True)
+            lstm_encoder = self._dict_encoder(False)
         self.observation_model = ObservationModel(
             obs_dim,
             self.normalizer,
@@ -123,6 +160,7 @@ class DualSMCPolicy(BasePolicy):
             self.lstm_hidden_size,
             self.lstm_layers,
             arch["observation_head"],
+            encoder=z_encoder,
         )
         self.proposer = (
             Proposer(
@@ -132,6 +170,7 @@ class DualSMCPolicy(BasePolicy):
                 self.proposer_feature_dim,
                 self.proposer_noise_dim,
                 arch["proposer_head"],
+                encoder=p_encoder,
             )
             if self.use_proposer
             else None
@@ -145,6 +184,7 @@ class DualSMCPolicy(BasePolicy):
                 self.lstm_hidden_size,
                 self.lstm_layers,
                 arch["observation_head"],
+                encoder=lstm_encoder,
             )
             if self.use_lstm_filter
             else None
@@ -182,6 +222,7 @@ class DualSMCPolicy(BasePolicy):
             lstm_layers=self.lstm_layers,
             proposer_feature_dim=self.proposer_feature_dim,
             proposer_noise_dim=self.proposer_noise_dim,
+            image_feature_dim=self.image_feature_dim,
             use_proposer=self.use_proposer,
             use_lstm_filter=self.use_lstm_filter,
             n_critics=self.n_critics,
@@ -203,3 +244,5 @@ class DualSMCPolicy(BasePolicy):
 
 
 MlpPolicy = DualSMCPolicy
+#: The same class: it reads the observation space (a ``Dict`` with an image gets the shared image encoder)
+MultiInputPolicy = CnnPolicy = DualSMCPolicy
