@@ -83,6 +83,11 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--full-observation", action="store_true", help="observe the true state (FullyObserved)")
     parser.add_argument("--kwargs", default="{}", help="DualSMC arguments overriding the zoo config, as JSON")
+    parser.add_argument(
+        "--change-on-resume",
+        default="{}",
+        help="attributes to set on the resumed model, as JSON (recorded in the curve's 'changes' with the step)",
+    )
     parser.add_argument("--out", default=None, help="curve JSON (default benchmarks/results/floor_positioning_seed<S>.json)")
     args = parser.parse_args()
     if args.threads:
@@ -116,6 +121,14 @@ def main() -> None:
         model.load_replay_buffer(buffer_path)
         record = json.loads(curve_path.read_text())
         print(f"resumed at {model.num_timesteps} steps from {ckpt}")
+        changes = json.loads(args.change_on_resume)
+        for key, value in changes.items():
+            if not hasattr(model, key):
+                raise ValueError(f"DualSMC has no attribute {key!r} to change")
+            setattr(model, key, value)
+        if changes:
+            record.setdefault("changes", []).append({"env_steps": int(model.num_timesteps), **changes})
+            print(f"changed {changes}")
     else:
         env = make_vec_env(args.env, n_envs=1, seed=args.seed, wrapper_class=wrapper)
         kwargs = make_action_noise(hyperparameters, env.action_space.shape[0])

@@ -31,10 +31,14 @@ def demo(argv: list[str]) -> int:
     parser.add_argument("--timesteps", type=int, default=3000, help="environment steps of training")
     parser.add_argument("--episodes", type=int, default=20, help="held-out evaluation episodes")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--shipped-episodes", type=int, default=100, help="held-out episodes of the shipped agent (0: skip)")
+    parser.add_argument(
+        "--figure", default="logs/demo_episode.png", help="where to draw a held-out episode of the shipped agent"
+    )
     args = parser.parse_args(argv)
 
     from sb3_dualsmc import DualSMC
-    from sb3_dualsmc.common.evaluation import evaluate_pomdp
+    from sb3_dualsmc.common.evaluation import HELD_OUT_SEED_OFFSET, evaluate_pomdp
 
     # the paper's sizes; 16 + 16 discriminator negatives (an unbiased subsample of the paper's K + K) for speed
     model = DualSMC("MlpPolicy", args.env, learning_starts=500, discriminator_negatives=16, seed=args.seed, verbose=0)
@@ -51,6 +55,30 @@ def demo(argv: list[str]) -> int:
         f"evaluation over {args.episodes} held-out episodes: success rate {100 * result.success_rate:.1f} %, "
         f"mean steps (successful episodes) {result.mean_steps:.1f}, filter RMSE {result.mean_rmse:.3f}"
     )
+
+    from sb3_dualsmc import zoo
+
+    shipped = zoo.shipped_agent(zoo.ALGO, args.env)
+    if shipped is None or args.shipped_episodes <= 0:
+        return 0
+    # what the full training reaches, without hours of training: the agent shipped with the package
+    agent = zoo.load_for_inference(DualSMC, str(shipped))
+    result = evaluate_pomdp(agent, args.env, n_episodes=args.shipped_episodes)
+    print(
+        f"the shipped agent ({shipped.name}, {agent.num_timesteps} training steps) over {args.shipped_episodes} held-out "
+        f"episodes: success rate {100 * result.success_rate:.1f} %, mean steps (successful episodes) "
+        f"{result.mean_steps:.1f}, filter RMSE {result.mean_rmse:.3f}"
+    )
+    if args.env == "FloorPositioning-v0" and args.figure:
+        from pathlib import Path
+
+        from sb3_dualsmc.common.plotting import plot_floor_episode, record_episode
+
+        Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
+        record = record_episode(agent, args.env, seed=HELD_OUT_SEED_OFFSET)
+        path = plot_floor_episode(record, args.figure)
+        outcome = "reached the true target" if record["success"] else "did not reach the true target"
+        print(f"one held-out episode of the shipped agent ({outcome} in {record['length']} steps) drawn in {path}")
     return 0
 
 

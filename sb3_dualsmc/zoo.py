@@ -38,6 +38,9 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 ALGO = "dualsmc"
 #: The package's RL-Zoo hyperparameter files (``zoo_configs/<algo>.yml``).
 CONFIG_DIR = Path(__file__).resolve().parent / "zoo_configs"
+#: The agents shipped with the package, in the zoo's layout (``<algo>/<env>_<exp id>/<env>.zip``, like
+#: rl-baselines3-zoo's rl-trained-agents): ``enjoy`` and ``evaluate`` use them when ``logs/`` has no run of the env.
+TRAINED_AGENTS_DIR = Path(__file__).resolve().parent / "trained_agents"
 #: Keys of a zoo hyperparameter entry that the zoo consumes itself; every other key goes to the constructor.
 ZOO_KEYS = frozenset(
     {
@@ -532,6 +535,26 @@ def train(argv: Sequence[str], prog: str = "sb3-dualsmc train") -> Any:
 
 
 # --- enjoy ----------------------------------------------------------------------------------------------------------------
+def shipped_agent(algo: str, env_id: str) -> Path | None:
+    """The shipped agent's model file for (algo, env), or None."""
+    path = TRAINED_AGENTS_DIR / algo / f"{env_id}_1" / f"{env_id}.zip"
+    return path if path.is_file() else None
+
+
+def default_folder(algo: str, env_id: str, folder: str = "logs") -> str:
+    """
+    The log folder to load a model from when the user gave none: ``folder`` (train's ``-f logs``) if it holds a run of
+    (algo, env), else the shipped agents' folder if it holds one, else ``folder`` (which then reports the missing run).
+    """
+    runs = Path(folder) / algo
+    if runs.is_dir() and any(p.is_dir() and p.name.startswith(f"{env_id}_") for p in runs.iterdir()):
+        return folder
+    if shipped_agent(algo, env_id) is not None:
+        print(f"No run of {algo} on {env_id} in {folder}/: using the agent shipped with sb3_dualsmc ({TRAINED_AGENTS_DIR})")
+        return str(TRAINED_AGENTS_DIR)
+    return folder
+
+
 def enjoy(argv: Sequence[str], prog: str = "sb3-dualsmc enjoy") -> None:
     """
     ``rl_zoo3.enjoy`` for models trained with :func:`train`: ``-f logs`` (train's folder) and ``--algo dualsmc``
@@ -540,7 +563,9 @@ def enjoy(argv: Sequence[str], prog: str = "sb3-dualsmc enjoy") -> None:
     """
     algos = register()
     enjoy_module = _import_enjoy()
-    argv = _with_defaults(argv, {("--algo",): ALGO, ("--env",): "FloorPositioning-v0", ("-f", "--folder"): "logs"})
+    argv = _with_defaults(argv, {("--algo",): ALGO, ("--env",): "FloorPositioning-v0"})
+    if _option(argv, "-f", "--folder") is None and "-h" not in argv and "--help" not in argv:
+        argv = [*argv, "-f", default_folder(_option(argv, "--algo") or ALGO, _option(argv, "--env") or "FloorPositioning-v0")]
     env_id = _option(argv, "--env")
     if env_id is not None and "-h" not in argv and "--help" not in argv:
         with _zoo_errors(prog):
@@ -673,7 +698,9 @@ def evaluate(argv: Sequence[str], prog: str = "sb3-dualsmc evaluate") -> dict[st
     parser.add_argument("--env", default="FloorPositioning-v0", help="environment ID")
     parser.add_argument("--algo", default=ALGO, choices=list(algos), help="RL algorithm")
     parser.add_argument("--model", help="path of the saved model (.zip); default: found in the log folder like enjoy")
-    parser.add_argument("-f", "--folder", default="logs", help="log folder (train's -f)")
+    parser.add_argument(
+        "-f", "--folder", default=None, help="log folder (train's -f; default logs/, or the shipped agent if logs/ has no run)"
+    )
     parser.add_argument("--exp-id", type=int, default=0, help="experiment ID (0: latest, -1: no exp folder)")
     parser.add_argument("--load-best", action="store_true", help="load best_model.zip (best by success)")
     parser.add_argument("--load-checkpoint", type=int, help="load the checkpoint of this many timesteps")
@@ -686,6 +713,9 @@ def evaluate(argv: Sequence[str], prog: str = "sb3-dualsmc evaluate") -> dict[st
         check_env_id(args.env)
         if args.model is None:
             from huggingface_sb3 import EnvironmentName
+
+            if args.folder is None:
+                args.folder = default_folder(args.algo, args.env)
             from rl_zoo3.utils import get_model_path
 
             _, args.model, _ = get_model_path(

@@ -115,9 +115,12 @@ class DualSMC(OffPolicyAlgorithm):
         faster at these batch sizes).
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
-    :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π. 1.0 is eq. 3
-        as written (the default); ``"auto"`` uses the learned entropy coefficient, the temperature of the soft critic
-        that the planner uses (the planner's draw then targets π^(1−α) exp(Q) instead of exp(Q))
+    :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π (eq. 3).
+        ``"auto"`` (default): the learned entropy coefficient, the temperature at which the soft critic that the planner
+        scores with is trained (it starts at 1.0, i.e. eq. 3 as written); a float fixes it (1.0: eq. 3 as written
+        throughout). With a fixed 1.0 the planner favours the actions that a sharpened π finds unlikely (−log π of a
+        few nats per step outweighs Q's gains): on the floor domain success fell from 73 % to 0 % once α had dropped
+        to 0.05 (docs/results.md)
     :param ent_coef: entropy coefficient α: ``"auto"`` (learned, starting at 1.0), ``"auto_X"`` (learned from X),
         or a float (fixed)
     :param target_entropy: target entropy of the learned α (``"auto"``: −|A|)
@@ -172,7 +175,7 @@ class DualSMC(OffPolicyAlgorithm):
         discriminator_negatives: int | None = None,
         mixed_precision: bool | str = "auto",
         full_observation: bool = False,
-        planner_entropy_coef: str | float = 1.0,
+        planner_entropy_coef: str | float = "auto",
         ent_coef: str | float = "auto",
         target_entropy: str | float = "auto",
         state_space: spaces.Box | None = None,
