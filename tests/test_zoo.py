@@ -370,3 +370,18 @@ def test_the_console_script_lists_the_commands() -> None:
     assert result.returncode == 2
     for command in ("demo", "train", "enjoy", "evaluate", "multi-seed", "check-configs"):
         assert command in result.stdout.split("commands:")[1]
+
+
+def test_enjoy_and_evaluate_fall_back_to_the_shipped_agent_only_without_a_run(tmp_path: Path, monkeypatch) -> None:
+    shipped = tmp_path / "trained_agents"
+    (shipped / "dualsmc" / f"{ENV_ID}_1").mkdir(parents=True)
+    monkeypatch.setattr(zoo, "TRAINED_AGENTS_DIR", shipped)
+    logs = tmp_path / "logs"
+    assert zoo.shipped_agent("dualsmc", ENV_ID) is None  # a folder without the model is no agent
+    assert zoo.default_folder("dualsmc", ENV_ID, str(logs)) == str(logs)
+    (shipped / "dualsmc" / f"{ENV_ID}_1" / f"{ENV_ID}.zip").write_bytes(b"")
+    assert zoo.shipped_agent("dualsmc", ENV_ID) == shipped / "dualsmc" / f"{ENV_ID}_1" / f"{ENV_ID}.zip"
+    assert zoo.default_folder("dualsmc", ENV_ID, str(logs)) == str(shipped)
+    (logs / "dualsmc" / f"{ENV_ID}_3").mkdir(parents=True)  # the user's own run wins
+    assert zoo.default_folder("dualsmc", ENV_ID, str(logs)) == str(logs)
+    assert zoo.default_folder("dualsmc", "ModifiedReacher-v0", str(logs)) == str(logs)
