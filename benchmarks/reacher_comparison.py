@@ -1,0 +1,227 @@
+"""
+The paper's modified-Reacher comparison (REFERENCE.md section 7): DualSMC on ModifiedReacher-v0 against the SMCP
+planner given the true state (DualSMC with ``full_observation=True``: the top-M particles are the state itself)
+and against SAC and RecurrentPPO on the same observation, each with its zoo_configs entry (column C for DualSMC).
+
+    python benchmarks/reacher_comparison.py --methods dualsmc smcp_full sac ppo_lstm --seeds 0 1 2 --episodes 5000 \
+        [--chunk-episodes 100] [--threads 1] [--runs-dir runs/reacher]
+    python benchmarks/reacher_comparison.py --report-only     # curves PNG/JSON and the table from the runs so far
+    python benchmarks/reacher_comparison.py --plot-particles  # the belief over the target along one episode
+
+Each (method, seed) trains in chunks of ``--chunk-episodes`` episodes (50 steps each) and is resumable: the model
+(and, off-policy, the replay buffer) is checkpointed after every chunk in ``--runs-dir/<method>_seed<S>``, with the
+return of every training episode so far. ``--report-only`` writes ``benchmarks/results/reacher_curves.json`` and
+``.png`` (mean return per episode, averaged over 100-episode windows, mean ± std over seeds) and the table of final
+returns (last 100 training episodes) to ``benchmarks/results/reacher_table.md``. ``--plot-particles`` draws
+``benchmarks/results/reacher_particles.png`` from the DualSMC run of ``--seeds[0]``.
+"""
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+ENV_ID = "ModifiedReacher-v0"
+EPISODE_STEPS = 50
+METHODS = {
+    "dualsmc": "DualSMC (adversarial PF)",
+    "smcp_full": "SMCP, full observation",
+    "sac": "SAC",
+    "ppo_lstm": "RecurrentPPO",
+}
+WINDOW = 100
+
+
+def _config(algo: str) -> dict[str, Any]:
+    config = dict(yaml.safe_load((ROOT / "zoo_configs" / f"{algo}.yml").read_text())[ENV_ID])
+    config.pop("n_timesteps")
+    if isinstance(config.get("policy_kwargs"), str):
+        config["policy_kwargs"] = eval(config["policy_kwargs"])  # the zoo's own format ("dict(...)")
+    return config
+
+
+def _make_model(method: str, seed: int) -> tuple[Any, Any]:
+    from dualsmc_envs import FullyObserved
+    from rl_zoo3.utils import ALGOS
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_dualsmc import DualSMC, zoo
+
+    zoo.register()
+    algo = "dualsmc" if method in ("dualsmc", "smcp_full") else method
+    config = _config(algo)
+    policy, n_envs = config.pop("policy"), int(config.pop("n_envs", 1))
+    wrapper = FullyObserved if method == "smcp_full" else None
+    env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed, wrapper_class=wrapper)
+    if method == "smcp_full":
+        config["full_observation"] = True
+    cls = DualSMC if algo == "dualsmc" else ALGOS[algo]
+    return cls(policy, env, seed=seed, verbose=0, **config), wrapper
+
+
+def train(method: str, seed: int, args: argparse.Namespace) -> None:
+    from dualsmc_envs import FullyObserved
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_dualsmc import DualSMC, zoo
+
+    run_dir = Path(args.runs_dir) / f"{method}_seed{seed}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ckpt, buffer_path, record_path = run_dir / "model.zip", run_dir / "replay_buffer.pkl", run_dir / "record.json"
+    if ckpt.exists():
+        record = json.loads(record_path.read_text())
+        algo = "dualsmc" if method in ("dualsmc", "smcp_full") else method
+        cls = DualSMC if algo == "dualsmc" else zoo.register()[algo]
+        wrapper = FullyObserved if method == "smcp_full" else None
+        n_envs = int(_config(algo).get("n_envs", 1))
+        env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed + 1000 * len(record["returns"]), wrapper_class=wrapper)
+        model = cls.load(ckpt, env=env)
+        if buffer_path.exists():
+            model.load_replay_buffer(buffer_path)
+    else:
+        model, _ = _make_model(method, seed)
+        record = {"method": method, "seed": seed, "returns": [], "train_seconds": 0.0}
+
+    class Returns(BaseCallback):
+        def _on_step(self) -> bool:
+            for info in self.locals["infos"]:
+                if "episode" in info:
+                    record["returns"].append(float(info["episode"]["r"]))
+            return True
+
+    while len(record["returns"]) < args.episodes:
+        n = min(args.chunk_episodes, args.episodes - len(record["returns"]))
+        start = time.perf_counter()
+        model.learn(n * EPISODE_STEPS, reset_num_timesteps=False, callback=Returns())
+        record["train_seconds"] = round(record["train_seconds"] + time.perf_counter() - start, 1)
+        model.save(ckpt)
+        if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
+            model.save_replay_buffer(buffer_path)
+        record_path.write_text(json.dumps(record))
+        recent = record["returns"][-WINDOW:]
+        print(
+            f"{method} seed {seed}: {len(record['returns'])} episodes, last {len(recent)}: {np.mean(recent):.2f}", flush=True
+        )
+
+
+def report(methods: list[str], seeds: list[int], runs_dir: Path) -> dict[str, Any]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves: dict[str, Any] = {}
+    lines = [
+        "| method | final mean return (last 100 episodes) | episodes | seeds | training (h, mean) |",
+        "|---|---|---|---|---|",
+    ]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for method in methods:
+        runs = []
+        for seed in seeds:
+            path = runs_dir / f"{method}_seed{seed}" / "record.json"
+            if path.exists():
+                runs.append(json.loads(path.read_text()))
+        if not runs:
+            continue
+        n = min(len(r["returns"]) // WINDOW for r in runs)
+        if n == 0:
+            continue
+        windows = np.array([np.asarray(r["returns"][: n * WINDOW]).reshape(n, WINDOW).mean(1) for r in runs])
+        x = (np.arange(n) + 1) * WINDOW
+        mean, std = windows.mean(0), windows.std(0)
+        ax.plot(x, mean, label=METHODS[method])
+        ax.fill_between(x, mean - std, mean + std, alpha=0.2)
+        finals = [np.mean(r["returns"][-WINDOW:]) for r in runs]
+        curves[method] = {"episodes": x.tolist(), "mean": mean.tolist(), "std": std.tolist(), "finals": finals}
+        hours = np.mean([r["train_seconds"] for r in runs]) / 3600
+        lines.append(
+            f"| {METHODS[method]} | {np.mean(finals):.2f} ± {np.std(finals):.2f} | {n * WINDOW} | {len(runs)} | {hours:.2f} |"
+        )
+    ax.set(xlabel="training episodes", ylabel=f"mean return ({WINDOW}-episode windows)", title=ENV_ID)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(RESULTS / "reacher_curves.png", dpi=100)
+    plt.close(fig)
+    (RESULTS / "reacher_curves.json").write_text(json.dumps(curves, indent=1))
+    table = "\n".join(lines) + "\n"
+    (RESULTS / "reacher_table.md").write_text(table)
+    print(table)
+    return curves
+
+
+def plot_particles(seed: int, runs_dir: Path, episode_seed: int = 10_000_000) -> Path:
+    """The belief over the target (state dimensions 6, 7) at several steps of one held-out episode, top-down."""
+    import gymnasium as gym
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sb3_dualsmc import DualSMC
+
+    model = DualSMC.load(runs_dir / f"dualsmc_seed{seed}" / "model.zip", buffer_size=1)
+    env = gym.make(ENV_ID, render_mode="rgb_array")
+    obs, info = env.reset(seed=episode_seed)
+    state, start, frames = None, np.ones(1, dtype=bool), []
+    model.record_plans = True
+    for t in range(EPISODE_STEPS):
+        action, state = model.predict(obs, state=state, episode_start=start)
+        start[:] = False
+        summary = model.last_summary
+        particles, weights = summary.particles[0].cpu().numpy(), summary.log_weights[0].exp().cpu().numpy()
+        if t in (0, 5, 15, 30, 49):
+            env.unwrapped.set_render_particles(particles, weights)
+            spread = float(np.sqrt((weights[:, None] * (particles[:, 6:8] - summary.mean[0, 6:8].numpy()) ** 2).sum()))
+            error = float(np.linalg.norm(summary.mean[0, 6:8].numpy() - info["state"][6:8]))
+            frames.append((t, env.render(), spread, error))
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    fig, axes = plt.subplots(1, len(frames), figsize=(3 * len(frames), 3.3))
+    for ax, (t, image, spread, error) in zip(axes, frames, strict=True):
+        ax.imshow(image)
+        ax.set(title=f"t = {t}: spread {spread:.3f}, error {error:.3f}", xticks=[], yticks=[])
+    fig.suptitle("DualSMC on ModifiedReacher-v0: belief particles over the hidden target (purple)")
+    fig.tight_layout()
+    path = RESULTS / "reacher_particles.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0])
+    parser.add_argument("--episodes", type=int, default=5000, help="training episodes (the paper: 5,000)")
+    parser.add_argument("--chunk-episodes", type=int, default=100)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--runs-dir", default="runs/reacher")
+    parser.add_argument("--report-only", action="store_true")
+    parser.add_argument("--plot-particles", action="store_true")
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+    import dualsmc_envs  # noqa: F401  (registers the domain)
+
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    if args.plot_particles:
+        print(plot_particles(args.seeds[0], Path(args.runs_dir)))
+        return
+    if not args.report_only:
+        for seed in args.seeds:
+            for method in args.methods:
+                train(method, seed, args)
+    report(args.methods, args.seeds, Path(args.runs_dir))
+
+
+if __name__ == "__main__":
+    main()
