@@ -1,6 +1,7 @@
 """
 Train DualSMC on FloorPositioning-v0 with the paper's hyperparameters (zoo_configs/dualsmc.yml, column A), in
-resumable chunks, evaluating on held-out episodes along the way.
+resumable chunks, evaluating on held-out episodes along the way. ``--env LightDark3D-v0`` (column B) or any domain
+with a dualsmc.yml entry trains that one instead (policy and hyperparameters from its entry).
 
     python benchmarks/floor_positioning.py --run-dir /work/runs/floor_seed0 --seed 0 --total-steps 1000000 \
         [--chunk 10000] [--eval-episodes 50] [--final-episodes 1000] [--kwargs '{"discriminator_negatives": 16}']
@@ -24,7 +25,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def load_hyperparameters(env_id: str) -> dict:
     config = yaml.safe_load((ROOT / "zoo_configs" / "dualsmc.yml").read_text())[env_id]
-    return {k: v for k, v in config.items() if k not in ("n_timesteps", "policy")}
+    hyperparameters = {k: v for k, v in config.items() if k not in ("n_timesteps", "policy")}
+    if isinstance(hyperparameters.get("policy_kwargs"), str):
+        hyperparameters["policy_kwargs"] = eval(hyperparameters["policy_kwargs"])  # the zoo's own format ("dict(...)")
+    return hyperparameters
+
+
+def load_policy(env_id: str) -> str:
+    return yaml.safe_load((ROOT / "zoo_configs" / "dualsmc.yml").read_text())[env_id]["policy"]
 
 
 def make_action_noise(hyperparameters: dict, n_actions: int) -> dict:
@@ -48,7 +56,7 @@ def model_resumes(run_dir: Path) -> int:
     return n
 
 
-def plot_curve(curve: list[dict], path: Path) -> None:
+def plot_curve(curve: list[dict], path: Path, env_id: str = "FloorPositioning-v0") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -65,7 +73,7 @@ def plot_curve(curve: list[dict], path: Path) -> None:
     axes[2].plot(steps, [p["mean_rmse"] for p in curve], marker="x", label="filter RMSE ×1")
     axes[2].set(xlabel="env steps", ylabel="steps / RMSE")
     axes[2].legend()
-    fig.suptitle("DualSMC on FloorPositioning-v0")
+    fig.suptitle(f"DualSMC on {env_id}")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -132,7 +140,7 @@ def main() -> None:
     else:
         env = make_vec_env(args.env, n_envs=1, seed=args.seed, wrapper_class=wrapper)
         kwargs = make_action_noise(hyperparameters, env.action_space.shape[0])
-        model = DualSMC("MlpPolicy", env, seed=args.seed, verbose=0, **kwargs)
+        model = DualSMC(load_policy(args.env), env, seed=args.seed, verbose=0, **kwargs)
         record = {"env": args.env, "seed": args.seed, "hyperparameters": hyperparameters, "curve": []}
     train_seconds = record["curve"][-1]["train_seconds"] if record["curve"] else 0.0
 
@@ -158,7 +166,7 @@ def main() -> None:
         model.save_replay_buffer(buffer_path)
         curve_path.write_text(json.dumps(record, indent=1))
         out.write_text(json.dumps(record, indent=1))
-        plot_curve(record["curve"], out.with_suffix(".png"))
+        plot_curve(record["curve"], out.with_suffix(".png"), args.env)
         print(json.dumps(point), flush=True)
 
     if record.get("final", {}).get("env_steps") != model.num_timesteps:

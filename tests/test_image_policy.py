@@ -144,3 +144,13 @@ class FlatImageEnv(gym.Env):
     )
     action_space = spaces.Box(-1, 1, (1,), np.float32)
     state_space = spaces.Box(-1, 1, (2,), np.float32)
+
+
+def test_a_light_dark_episode_is_recorded_and_drawn(trained: DualSMC, tmp_path) -> None:
+    from sb3_dualsmc.common.plotting import plot_light_dark_episode, record_episode
+
+    record = record_episode(trained, lambda: small_env(max_steps=6), seed=4)
+    assert record["length"] == len(record["observations"]) <= 6
+    assert record["observations"][0]["image"].shape == (3, 32, 32) and record["particles"][0].shape == (12, 5)
+    path = plot_light_dark_episode(record, tmp_path / "episode.png", n_frames=3)
+    assert path.stat().st_size > 20_000
