@@ -97,9 +97,8 @@ def plot_light_dark_episode(record: dict, path: str | Path, n_frames: int = 5) -
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
-
     from dualsmc_envs import light_dark as ld
+    from matplotlib.patches import Rectangle
 
     length = record["length"]
     steps = np.unique(np.linspace(0, length - 1, n_frames).round().astype(int))
