@@ -37,11 +37,18 @@ def demo(argv: list[str]) -> int:
     )
     args = parser.parse_args(argv)
 
+    import numpy as np
+    from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
+
     from sb3_dualsmc import DualSMC
     from sb3_dualsmc.common.evaluation import HELD_OUT_SEED_OFFSET, evaluate_pomdp
 
-    # the paper's sizes; 16 + 16 discriminator negatives (an unbiased subsample of the paper's K + K) for speed
-    model = DualSMC("MlpPolicy", args.env, learning_starts=500, discriminator_negatives=16, seed=args.seed, verbose=0)
+    # the paper's sizes; 16 + 16 discriminator negatives (an unbiased subsample of the paper's K + K) for speed; the
+    # exploration noise of zoo_configs/dualsmc.yml
+    noise = OrnsteinUhlenbeckActionNoise(mean=np.zeros(2), sigma=0.5 * np.ones(2))
+    model = DualSMC(
+        "MlpPolicy", args.env, learning_starts=500, discriminator_negatives=16, action_noise=noise, seed=args.seed, verbose=0
+    )
     start = time.perf_counter()
     model.learn(args.timesteps)
     train_time = time.perf_counter() - start
