@@ -6,7 +6,8 @@ with a dualsmc.yml entry trains that one instead (policy and hyperparameters fro
     python benchmarks/floor_positioning.py --run-dir /work/runs/floor_seed0 --seed 0 --total-steps 1000000 \
         [--chunk 10000] [--eval-episodes 50] [--final-episodes 1000] [--kwargs '{"discriminator_negatives": 16}']
 
-Every chunk it saves the model and the replay buffer into ``--run-dir`` and appends a point to the learning curve
+Every chunk it saves the model and the replay buffer into ``--run-dir`` (and ``best_model.zip``, the model with the best
+held-out success so far) and appends a point to the learning curve
 (env steps, episodes, training wall-clock, held-out success and steps, filter RMSE). Run the same command again to
 resume: it loads the checkpoint and continues the same curve. The curve is also written to ``--out`` (JSON) and
 plotted (PNG) beside it. At ``--total-steps`` it evaluates on ``--final-episodes`` held-out episodes.
@@ -162,6 +163,8 @@ def main() -> None:
             "steps_per_second": round(steps / chunk_seconds, 2),
         }
         record["curve"].append(point)
+        if point["success_rate"] >= max(p["success_rate"] for p in record["curve"]):
+            model.save(run_dir / "best_model.zip")  # the best by held-out success so far (the zoo's best_model.zip)
         model.save(ckpt)
         model.save_replay_buffer(buffer_path)
         curve_path.write_text(json.dumps(record, indent=1))
