@@ -10,7 +10,8 @@ Every chunk it saves the model and the replay buffer into ``--run-dir`` (and ``b
 held-out success so far) and appends a point to the learning curve
 (env steps, episodes, training wall-clock, held-out success and steps, filter RMSE). Run the same command again to
 resume: it loads the checkpoint and continues the same curve. The curve is also written to ``--out`` (JSON) and
-plotted (PNG) beside it. At ``--total-steps`` it evaluates on ``--final-episodes`` held-out episodes.
+plotted (PNG) beside it, with one held-out episode drawn like the paper's qualitative figure (``*_episode.png``).
+At ``--total-steps`` it evaluates on ``--final-episodes`` held-out episodes.
 """
 
 import argparse
@@ -49,6 +50,17 @@ def make_action_noise(hyperparameters: dict, n_actions: int) -> dict:
     return hyperparameters
 
 
+def plot_episode(model, env_id: str, path: Path, make_env) -> None:
+    """One held-out episode (the first of the held-out set) drawn like the paper's "qualitative results" figure."""
+    from sb3_dualsmc.common.evaluation import HELD_OUT_SEED_OFFSET
+    from sb3_dualsmc.common.plotting import plot_floor_episode, plot_light_dark_episode, record_episode
+
+    if env_id == "FloorPositioning-v0":
+        plot_floor_episode(record_episode(model, make_env, seed=HELD_OUT_SEED_OFFSET), path)
+    elif env_id == "LightDark3D-v0":
+        plot_light_dark_episode(record_episode(model, make_env, seed=HELD_OUT_SEED_OFFSET), path)
+
+
 def model_resumes(run_dir: Path) -> int:
     """Count the resumptions, so that each resumed part seeds its environment differently (and reproducibly)."""
     counter = run_dir / "resumes.txt"
@@ -71,9 +83,12 @@ def plot_curve(curve: list[dict], path: Path, env_id: str = "FloorPositioning-v0
     axes[1].plot(hours, [100 * p["success_rate"] for p in curve], marker="o")
     axes[1].set(xlabel="training wall-clock (h)", ylabel="held-out success (%)", ylim=(0, 100))
     axes[2].plot(steps, [p["mean_steps"] for p in curve], marker="o", label="steps (successes)")
-    axes[2].plot(steps, [p["mean_rmse"] for p in curve], marker="x", label="filter RMSE ×1")
-    axes[2].set(xlabel="env steps", ylabel="steps / RMSE")
-    axes[2].legend()
+    axes[2].set(xlabel="env steps", ylabel="mean steps of successful episodes")
+    rmse_axis = axes[2].twinx()
+    rmse_axis.plot(steps, [p["mean_rmse"] for p in curve], marker="x", color="tab:orange", label="filter RMSE")
+    rmse_axis.set(ylabel="filter RMSE (belief mean vs true state)", ylim=(0, None))
+    axes[2].legend(loc="upper left")
+    rmse_axis.legend(loc="upper right")
     fig.suptitle(f"DualSMC on {env_id}")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -170,6 +185,7 @@ def main() -> None:
         curve_path.write_text(json.dumps(record, indent=1))
         out.write_text(json.dumps(record, indent=1))
         plot_curve(record["curve"], out.with_suffix(".png"), args.env)
+        plot_episode(model, args.env, out.with_name(f"{out.stem}_episode.png"), make_env)
         print(json.dumps(point), flush=True)
 
     if record.get("final", {}).get("env_steps") != model.num_timesteps:
