@@ -4,6 +4,7 @@ small enough to ship: the networks and the learned entropy coefficient, without 
 (which only matter to continue training) and with a one-transition replay buffer setting.
 
     python benchmarks/ship_agent.py --model runs/main_seed0/model.zip --env FloorPositioning-v0 [--results JSON]
+        [--evaluation JSON]
 
 Writes ``trained_agents/dualsmc/<env>_1/<env>.zip`` and ``<env>_1/<env>/config.yml`` (the hyperparameters, as the
 zoo's ``train`` writes them), plus ``<env>_1/README.md`` with where the model came from and, with ``--results``, its
@@ -24,6 +25,7 @@ def main() -> None:
     parser.add_argument("--model", required=True)
     parser.add_argument("--env", default="FloorPositioning-v0")
     parser.add_argument("--results", help="the training run's curve JSON (benchmarks/floor_positioning.py --out)")
+    parser.add_argument("--evaluation", help="the held-out evaluation's JSON (python -m sb3_dualsmc evaluate --json)")
     args = parser.parse_args()
 
     import torch as th
@@ -61,6 +63,15 @@ def main() -> None:
                     f"filter RMSE {r['mean_rmse']:.3f}"
                 )
             lines.append(f"- training wall-clock: {final['train_seconds'] / 3600:.2f} h (2-core CPU machine)")
+    if args.evaluation:
+        report = json.loads(Path(args.evaluation).read_text())
+        lines.append(f"Held-out evaluation (`python -m sb3_dualsmc evaluate --episodes {report['episodes']}`):")
+        for mode, r in report["results"].items():
+            steps = f"{r['mean_steps']:.1f}" if r["mean_steps"] is not None else "-"
+            lines.append(
+                f"- {mode}: success {100 * r['success_rate']:.1f} %, steps {steps}, false target "
+                f"{100 * r['false_target_rate']:.1f} %, filter RMSE {r['mean_rmse']:.3f}"
+            )
     (run_dir / "README.md").write_text("\n".join(lines) + "\n")
     print(f"shipped {path} ({path.stat().st_size / 2**20:.1f} MB)")
 

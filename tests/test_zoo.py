@@ -385,3 +385,17 @@ def test_enjoy_and_evaluate_fall_back_to_the_shipped_agent_only_without_a_run(tm
     (logs / "dualsmc" / f"{ENV_ID}_3").mkdir(parents=True)  # the user's own run wins
     assert zoo.default_folder("dualsmc", ENV_ID, str(logs)) == str(logs)
     assert zoo.default_folder("dualsmc", "ModifiedReacher-v0", str(logs)) == str(logs)
+
+
+def test_the_shipped_agent_solves_held_out_episodes_out_of_the_box() -> None:
+    """The agent in sb3_dualsmc/trained_agents (its README has its 1,000-episode figures) loads for inference and acts
+    through predict on held-out episodes far better than chance (a random walk reaches the true target in ~1 %)."""
+    from sb3_dualsmc.common.evaluation import evaluate_pomdp
+
+    path = zoo.shipped_agent("dualsmc", ENV_ID)
+    assert path is not None, "the package ships a trained FloorPositioning-v0 agent"
+    assert path.stat().st_size < 8 * 2**20  # a few MB: no optimizer moments, no replay buffer
+    model = zoo.load_for_inference(DualSMC, str(path))
+    result = evaluate_pomdp(model, ENV_ID, n_episodes=20, deterministic=True, batch_size=20)
+    assert result.success_rate >= 0.3, result.summary()
+    assert result.mean_steps <= 100, result.summary()
