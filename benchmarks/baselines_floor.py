@@ -18,27 +18,24 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch as th
-import yaml
+from stable_baselines3.common.callbacks import BaseCallback
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-class WallClockBudget:
+class WallClockBudget(BaseCallback):
     """An SB3 callback that stops training after ``seconds`` of wall-clock."""
 
-    def __new__(cls, seconds: float):
-        from stable_baselines3.common.callbacks import BaseCallback
+    def __init__(self, seconds: float) -> None:
+        super().__init__()
+        self.seconds = seconds
 
-        class _Budget(BaseCallback):
-            def _on_training_start(self) -> None:
-                self.start = time.perf_counter()
+    def _on_training_start(self) -> None:
+        self.start = time.perf_counter()
 
-            def _on_step(self) -> bool:
-                return time.perf_counter() - self.start < seconds
-
-        return _Budget()
+    def _on_step(self) -> bool:
+        return time.perf_counter() - self.start < self.seconds
 
 
 def main() -> None:
@@ -57,26 +54,20 @@ def main() -> None:
     import gymnasium as gym
     from rl_zoo3.utils import ALGOS
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
     from stable_baselines3.common.vec_env import VecFrameStack
 
+    from sb3_dualsmc import zoo
     from sb3_dualsmc.common.evaluation import FrameStackAgent, evaluate_pomdp
 
-    config = dict(yaml.safe_load((ROOT / "zoo_configs" / f"{args.algo}.yml").read_text())[args.env])
+    config = zoo.config_entry(args.algo, args.env, ROOT / "zoo_configs")
     n_timesteps = int(config.pop("n_timesteps"))
     policy = config.pop("policy")
     n_envs = int(config.pop("n_envs", 1))
     frame_stack = int(config.pop("frame_stack", 1))
-    if isinstance(config.get("policy_kwargs"), str):
-        config["policy_kwargs"] = eval(config["policy_kwargs"])  # the zoo's own format ("dict(...)")
-    noise_type, noise_std = config.pop("noise_type", None), config.pop("noise_std", None)
     env = make_vec_env(args.env, n_envs=n_envs, seed=args.seed)
     if frame_stack > 1:
         env = VecFrameStack(env, frame_stack)
-    if noise_type is not None:
-        n_actions = env.action_space.shape[0]
-        noise_class = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}[noise_type]
-        config["action_noise"] = noise_class(mean=np.zeros(n_actions), sigma=noise_std * np.ones(n_actions))
+    config = zoo.constructor_kwargs(config, env.action_space.shape[0])
     model = ALGOS[args.algo](policy, env, seed=args.seed, verbose=0, **config)
     start = time.perf_counter()
     model.learn(n_timesteps, callback=WallClockBudget(args.budget_seconds))

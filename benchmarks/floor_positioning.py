@@ -20,34 +20,16 @@ import time
 from pathlib import Path
 
 import torch as th
-import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def load_hyperparameters(env_id: str) -> dict:
-    config = yaml.safe_load((ROOT / "zoo_configs" / "dualsmc.yml").read_text())[env_id]
-    hyperparameters = {k: v for k, v in config.items() if k not in ("n_timesteps", "policy")}
-    if isinstance(hyperparameters.get("policy_kwargs"), str):
-        hyperparameters["policy_kwargs"] = eval(hyperparameters["policy_kwargs"])  # the zoo's own format ("dict(...)")
-    return hyperparameters
+    """The DualSMC entry of zoo_configs/dualsmc.yml for ``env_id``, without the zoo's n_timesteps and policy."""
+    from sb3_dualsmc import zoo
 
-
-def load_policy(env_id: str) -> str:
-    return yaml.safe_load((ROOT / "zoo_configs" / "dualsmc.yml").read_text())[env_id]["policy"]
-
-
-def make_action_noise(hyperparameters: dict, n_actions: int) -> dict:
-    """Turn the RL Zoo's ``noise_type`` / ``noise_std`` keys into SB3's ``action_noise`` (as the zoo does)."""
-    import numpy as np
-    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
-
-    hyperparameters = dict(hyperparameters)
-    noise_type, noise_std = hyperparameters.pop("noise_type", None), hyperparameters.pop("noise_std", None)
-    if noise_type is not None:
-        noise_class = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}[noise_type]
-        hyperparameters["action_noise"] = noise_class(mean=np.zeros(n_actions), sigma=noise_std * np.ones(n_actions))
-    return hyperparameters
+    entry = zoo.config_entry(zoo.ALGO, env_id, ROOT / "zoo_configs")
+    return {k: v for k, v in entry.items() if k not in ("n_timesteps", "policy")}
 
 
 def plot_episode(model, env_id: str, path: Path, make_env) -> None:
@@ -121,7 +103,7 @@ def main() -> None:
     from dualsmc_envs import FullyObserved
     from stable_baselines3.common.env_util import make_vec_env
 
-    from sb3_dualsmc import DualSMC
+    from sb3_dualsmc import DualSMC, zoo
     from sb3_dualsmc.common.evaluation import evaluate_pomdp
 
     wrapper = FullyObserved if args.full_observation else None
@@ -155,8 +137,9 @@ def main() -> None:
             print(f"changed {changes}")
     else:
         env = make_vec_env(args.env, n_envs=1, seed=args.seed, wrapper_class=wrapper)
-        kwargs = make_action_noise(hyperparameters, env.action_space.shape[0])
-        model = DualSMC(load_policy(args.env), env, seed=args.seed, verbose=0, **kwargs)
+        kwargs = zoo.constructor_kwargs(hyperparameters, env.action_space.shape[0])
+        policy = zoo.config_entry(zoo.ALGO, args.env, ROOT / "zoo_configs")["policy"]
+        model = DualSMC(policy, env, seed=args.seed, verbose=0, **kwargs)
         record = {"env": args.env, "seed": args.seed, "hyperparameters": hyperparameters, "curve": []}
     train_seconds = record["curve"][-1]["train_seconds"] if record["curve"] else 0.0
 

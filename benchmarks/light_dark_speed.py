@@ -19,12 +19,13 @@ Results are printed and merged into the JSON file under ``--label``.
 """
 
 import argparse
-import json
 import math
 import os
 import platform
 import time
 from pathlib import Path
+
+from _results import write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -114,15 +115,7 @@ def main() -> None:
     results["load_average_before_after"] = [round(load_before[0], 2), round(os.getloadavg()[0], 2)]
     results["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, mujoco {mujoco.__version__}"
     results["date"] = time.strftime("%Y-%m-%d %H:%M")
-    for key, value in results.items():
-        print(f"{key:>28}: {value:.2f}" if isinstance(value, float) else f"{key:>28}: {value}")
-
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    data = json.loads(out.read_text()) if out.exists() else {}
-    data[args.label] = results
-    out.write_text(json.dumps(data, indent=2) + "\n")
-    print(f"written to {out} under {args.label!r}")
+    write_labelled(results, args.label, args.out, width=28)
 
 
 if __name__ == "__main__":

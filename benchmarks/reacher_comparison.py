@@ -24,7 +24,6 @@ from typing import Any
 
 import numpy as np
 import torch as th
-import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
@@ -40,10 +39,10 @@ WINDOW = 100
 
 
 def _config(algo: str) -> dict[str, Any]:
-    config = dict(yaml.safe_load((ROOT / "zoo_configs" / f"{algo}.yml").read_text())[ENV_ID])
+    from sb3_dualsmc import zoo
+
+    config = zoo.config_entry(algo, ENV_ID, ROOT / "zoo_configs")
     config.pop("n_timesteps")
-    if isinstance(config.get("policy_kwargs"), str):
-        config["policy_kwargs"] = eval(config["policy_kwargs"])  # the zoo's own format ("dict(...)")
     return config
 
 
@@ -63,7 +62,7 @@ def _make_model(method: str, seed: int) -> tuple[Any, Any]:
     if method == "smcp_full":
         config["full_observation"] = True
     cls = DualSMC if algo == "dualsmc" else ALGOS[algo]
-    return cls(policy, env, seed=seed, verbose=0, **config), wrapper
+    return cls(policy, env, seed=seed, verbose=0, **zoo.constructor_kwargs(config, env.action_space.shape[0])), wrapper
 
 
 def train(method: str, seed: int, args: argparse.Namespace) -> None:

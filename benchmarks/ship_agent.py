@@ -43,7 +43,7 @@ def main() -> None:
     (run_dir / args.env).mkdir(parents=True, exist_ok=True)
     path = run_dir / f"{args.env}.zip"
     model.save(path)
-    config = yaml.safe_load((ROOT / "zoo_configs" / "dualsmc.yml").read_text())[args.env]
+    config = zoo.config_entry(zoo.ALGO, args.env, ROOT / "zoo_configs")
     (run_dir / args.env / "config.yml").write_text(yaml.dump(dict(sorted(config.items()))))
     lines = [
         f"# DualSMC on {args.env}",

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import torch as th
+from _results import write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
 
 
 def rss_mb() -> float:
@@ -110,15 +111,7 @@ def main() -> None:
     results["seed"] = args.seed
     results["kwargs"] = json.loads(args.kwargs)
     results["date"] = time.strftime("%Y-%m-%d %H:%M")
-    for key, value in results.items():
-        print(f"{key:>20}: {value:.2f}" if isinstance(value, float) else f"{key:>20}: {value}")
-
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    data = json.loads(out.read_text()) if out.exists() else {}
-    data[args.label] = results
-    out.write_text(json.dumps(data, indent=2) + "\n")
-    print(f"written to {out} under {args.label!r}")
+    write_labelled(results, args.label, args.out)
 
 
 if __name__ == "__main__":

@@ -45,10 +45,9 @@ def demo(argv: list[str]) -> int:
 
     # the paper's sizes; 16 + 16 discriminator negatives (an unbiased subsample of the paper's K + K) for speed; the
     # exploration noise of zoo_configs/dualsmc.yml
-    noise = OrnsteinUhlenbeckActionNoise(mean=np.zeros(2), sigma=0.5 * np.ones(2))
-    model = DualSMC(
-        "MlpPolicy", args.env, learning_starts=500, discriminator_negatives=16, action_noise=noise, seed=args.seed, verbose=0
-    )
+    model = DualSMC("MlpPolicy", args.env, learning_starts=500, discriminator_negatives=16, seed=args.seed, verbose=0)
+    n_actions = model.action_space.shape[0]
+    model.action_noise = OrnsteinUhlenbeckActionNoise(mean=np.zeros(n_actions), sigma=0.5 * np.ones(n_actions))
     start = time.perf_counter()
     model.learn(args.timesteps)
     train_time = time.perf_counter() - start

@@ -535,6 +535,33 @@ def train(argv: Sequence[str], prog: str = "sb3-dualsmc train") -> Any:
 
 
 # --- enjoy ----------------------------------------------------------------------------------------------------------------
+def config_entry(algo: str, env_id: str, config_dir: str | Path = CONFIG_DIR) -> dict[str, Any]:
+    """The entry for ``env_id`` of ``<config_dir>/<algo>.yml``, as written (the benchmarks' source of hyperparameters)."""
+    with open(Path(config_dir) / f"{algo}.yml") as f:
+        return dict(yaml.safe_load(f)[env_id])
+
+
+def constructor_kwargs(entry: dict[str, Any], n_actions: int) -> dict[str, Any]:
+    """
+    An entry's keys as the algorithm's constructor takes them, preprocessed as the zoo does: a ``policy_kwargs``
+    string (``"dict(...)"``) evaluated, ``noise_type`` / ``noise_std`` turned into SB3's ``action_noise``. The
+    zoo's other own keys (``n_timesteps``, ``policy``, ``n_envs``, ``frame_stack``) are the caller's to remove first.
+
+    :param entry: the entry (not modified)
+    :param n_actions: size of the action, for the noise
+    """
+    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+    kwargs = dict(entry)
+    if isinstance(kwargs.get("policy_kwargs"), str):
+        kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])  # the zoo's own format
+    noise_type, noise_std = kwargs.pop("noise_type", None), kwargs.pop("noise_std", None)
+    if noise_type is not None:
+        noise_class = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}[noise_type]
+        kwargs["action_noise"] = noise_class(mean=np.zeros(n_actions), sigma=noise_std * np.ones(n_actions))
+    return kwargs
+
+
 def shipped_agent(algo: str, env_id: str) -> Path | None:
     """The shipped agent's model file for (algo, env), or None."""
     path = TRAINED_AGENTS_DIR / algo / f"{env_id}_1" / f"{env_id}.zip"
@@ -565,7 +592,7 @@ def enjoy(argv: Sequence[str], prog: str = "sb3-dualsmc enjoy") -> None:
     enjoy_module = _import_enjoy()
     argv = _with_defaults(argv, {("--algo",): ALGO, ("--env",): "FloorPositioning-v0"})
     if _option(argv, "-f", "--folder") is None and "-h" not in argv and "--help" not in argv:
-        argv = [*argv, "-f", default_folder(_option(argv, "--algo") or ALGO, _option(argv, "--env") or "FloorPositioning-v0")]
+        argv = [*argv, "-f", default_folder(_option(argv, "--algo"), _option(argv, "--env"))]
     env_id = _option(argv, "--env")
     if env_id is not None and "-h" not in argv and "--help" not in argv:
         with _zoo_errors(prog):

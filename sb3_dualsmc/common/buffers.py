@@ -46,14 +46,41 @@ BELIEF_FIELDS = (
 
 
 class _BeliefFields:
-    """The belief fields of :class:`BeliefReplayBufferSamples` (float32 arrays beside SB3's) and their staging."""
+    """
+    The belief fields of :class:`BeliefReplayBufferSamples` (float32 arrays beside SB3's), their staging, and the
+    sampling shared by :class:`BeliefReplayBuffer` and :class:`BeliefDictReplayBuffer`, which differ only in how they
+    slice observations (:meth:`_observation_batch`). Put before SB3's buffer class in the bases.
+    """
 
     buffer_size: int
     n_envs: int
     pos: int
     to_torch: Any
+    observations: Any
+    next_observations: Any
+    actions: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
+    timeouts: np.ndarray
 
-    def _init_belief_fields(self, state_dim: int, n_particles: int, top_m: int, lstm_shape: tuple[int, int]) -> None:
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        *,
+        state_dim: int,
+        n_particles: int,
+        top_m: int,
+        lstm_shape: tuple[int, int],
+    ) -> None:
+        if optimize_memory_usage:
+            raise ValueError(f"{type(self).__name__} does not support optimize_memory_usage=True")
+        super().__init__(buffer_size, observation_space, action_space, device, n_envs, False, handle_timeout_termination)
         size, e = self.buffer_size, self.n_envs
         shapes = {
             "states": (state_dim,),
@@ -86,16 +113,36 @@ class _BeliefFields:
             getattr(self, name)[self.pos] = value
         self._staged = True
 
-    def _check_staged(self) -> None:
+    def add(self, obs: Any, next_obs: Any, action: Any, reward: Any, done: Any, infos: list[dict[str, Any]]) -> None:
         if not self._staged:
             raise RuntimeError(f"{type(self).__name__}.add() called before stage(): the transition's belief is missing")
         self._staged = False
+        super().add(obs, next_obs, action, reward, done, infos)
 
-    def _belief_samples(self, batch_inds: np.ndarray, env_indices: np.ndarray) -> list[th.Tensor]:
-        return [self.to_torch(getattr(self, name)[batch_inds, env_indices]) for name in BELIEF_FIELDS]
+    def _observation_batch(self, store: Any, batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None) -> Any:
+        raise NotImplementedError
+
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> BeliefReplayBufferSamples:  # type: ignore[override]
+        env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
+        dones = self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])
+        rewards = self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env)
+        return BeliefReplayBufferSamples(
+            self._observation_batch(self.observations, batch_inds, env_indices, env),
+            self.to_torch(self.actions[batch_inds, env_indices]),
+            self._observation_batch(self.next_observations, batch_inds, env_indices, env),
+            self.to_torch(dones.reshape(-1, 1)),
+            self.to_torch(rewards),
+            *(self.to_torch(getattr(self, name)[batch_inds, env_indices]) for name in BELIEF_FIELDS),
+        )
 
 
-_BUFFER_PARAMS_DOC = """
+class BeliefReplayBuffer(_BeliefFields, ReplayBuffer):
+    """
+    SB3's ``ReplayBuffer`` plus the belief fields of :class:`BeliefReplayBufferSamples`, stored as float32.
+
+    Write the belief of the current transitions with :meth:`stage` before SB3 calls :meth:`add` (which advances
+    ``pos``); ``add`` refuses a transition whose belief was not staged.
+
     :param buffer_size: maximum number of transitions (over all envs)
     :param observation_space: the observation space
     :param action_space: the action space
@@ -107,103 +154,22 @@ _BUFFER_PARAMS_DOC = """
     :param n_particles: K
     :param top_m: M
     :param lstm_shape: (layers, hidden) of the observation model's LSTM
-"""
+    """
 
-
-class BeliefReplayBuffer(_BeliefFields, ReplayBuffer):
-    __doc__ = (
-        """
-    SB3's ``ReplayBuffer`` plus the belief fields of :class:`BeliefReplayBufferSamples`, stored as float32.
-
-    Write the belief of the current transitions with :meth:`stage` before SB3 calls :meth:`add` (which advances
-    ``pos``); ``add`` refuses a transition whose belief was not staged.
-"""
-        + _BUFFER_PARAMS_DOC
-    )
-
-    def __init__(
-        self,
-        buffer_size: int,
-        observation_space: spaces.Space,
-        action_space: spaces.Space,
-        device: th.device | str = "auto",
-        n_envs: int = 1,
-        optimize_memory_usage: bool = False,
-        handle_timeout_termination: bool = True,
-        *,
-        state_dim: int,
-        n_particles: int,
-        top_m: int,
-        lstm_shape: tuple[int, int],
-    ) -> None:
-        if optimize_memory_usage:
-            raise ValueError(f"{type(self).__name__} does not support optimize_memory_usage=True")
-        super().__init__(buffer_size, observation_space, action_space, device, n_envs, False, handle_timeout_termination)
-        self._init_belief_fields(state_dim, n_particles, top_m, lstm_shape)
-
-    def add(self, obs: Any, next_obs: Any, action: Any, reward: Any, done: Any, infos: list[dict[str, Any]]) -> None:
-        self._check_staged()
-        super().add(obs, next_obs, action, reward, done, infos)
-
-    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> BeliefReplayBufferSamples:  # type: ignore[override]
-        env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
-        data = [
-            self._normalize_obs(self.observations[batch_inds, env_indices, :], env),
-            self.actions[batch_inds, env_indices, :],
-            self._normalize_obs(self.next_observations[batch_inds, env_indices, :], env),
-            (self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])).reshape(-1, 1),
-            self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env),
-        ]
-        return BeliefReplayBufferSamples(*map(self.to_torch, data), *self._belief_samples(batch_inds, env_indices))
+    def _observation_batch(
+        self, store: np.ndarray, batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None
+    ) -> th.Tensor:
+        return self.to_torch(self._normalize_obs(store[batch_inds, env_indices, :], env))
 
 
 class BeliefDictReplayBuffer(_BeliefFields, DictReplayBuffer):
-    __doc__ = (
-        """
+    """
     SB3's ``DictReplayBuffer`` (each observation key stored with its own dtype: images as uint8) plus the belief fields
-    of :class:`BeliefReplayBufferSamples`; staged as :class:`BeliefReplayBuffer`.
-"""
-        + _BUFFER_PARAMS_DOC
-    )
+    of :class:`BeliefReplayBufferSamples`; same parameters and staging as :class:`BeliefReplayBuffer`.
+    """
 
-    def __init__(
-        self,
-        buffer_size: int,
-        observation_space: spaces.Dict,
-        action_space: spaces.Space,
-        device: th.device | str = "auto",
-        n_envs: int = 1,
-        optimize_memory_usage: bool = False,
-        handle_timeout_termination: bool = True,
-        *,
-        state_dim: int,
-        n_particles: int,
-        top_m: int,
-        lstm_shape: tuple[int, int],
-    ) -> None:
-        if optimize_memory_usage:
-            raise ValueError(f"{type(self).__name__} does not support optimize_memory_usage=True")
-        super().__init__(buffer_size, observation_space, action_space, device, n_envs, False, handle_timeout_termination)
-        self._init_belief_fields(state_dim, n_particles, top_m, lstm_shape)
-
-    def add(self, obs: Any, next_obs: Any, action: Any, reward: Any, done: Any, infos: list[dict[str, Any]]) -> None:
-        self._check_staged()
-        super().add(obs, next_obs, action, reward, done, infos)
-
-    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> BeliefReplayBufferSamples:  # type: ignore[override]
-        env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
-
-        def observations(store: dict[str, np.ndarray]) -> dict[str, th.Tensor]:
-            batch = self._normalize_obs({key: obs[batch_inds, env_indices] for key, obs in store.items()}, env)
-            return {key: self.to_torch(obs) for key, obs in batch.items()}
-
-        dones = self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])
-        rewards = self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env)
-        return BeliefReplayBufferSamples(
-            observations(self.observations),
-            self.to_torch(self.actions[batch_inds, env_indices]),
-            observations(self.next_observations),
-            self.to_torch(dones.reshape(-1, 1)),
-            self.to_torch(rewards),
-            *self._belief_samples(batch_inds, env_indices),
-        )
+    def _observation_batch(
+        self, store: dict[str, np.ndarray], batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None
+    ) -> dict[str, th.Tensor]:
+        batch = self._normalize_obs({key: obs[batch_inds, env_indices] for key, obs in store.items()}, env)
+        return {key: self.to_torch(obs) for key, obs in batch.items()}

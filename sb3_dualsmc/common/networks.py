@@ -16,6 +16,7 @@ All state inputs go through :class:`StateNormalizer`, which maps a bounded state
 
 import itertools
 import math
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -130,9 +131,27 @@ Observation = th.Tensor | dict[str, th.Tensor]
 """A batch of observations: a (B, obs_dim) tensor, or a dict of (B, ...) tensors for a ``Dict`` observation space."""
 
 
-def observation_batch_size(obs: Observation) -> int:
-    """B, the number of observations in a batch."""
+def observation_batch_size(obs: Any) -> int:
+    """B, the number of observations in a batch (tensors or arrays, or a dict of them)."""
     return next(iter(obs.values())).shape[0] if isinstance(obs, dict) else obs.shape[0]
+
+
+class MLPEncoder(nn.Sequential):
+    """
+    ``mlp(obs_dim, arch, feature_dim)`` then ReLU: the encoder of a flat observation. It takes (and ignores) an
+    ``image_feature`` so that every observation encoder is called the same way (see :class:`DictObservationEncoder`).
+
+    :param obs_dim: size of the flat observation
+    :param arch: hidden widths
+    :param feature_dim: size of the output feature
+    """
+
+    def __init__(self, obs_dim: int, arch: list[int], feature_dim: int) -> None:
+        super().__init__(mlp(obs_dim, arch, feature_dim), nn.ReLU())
+        self.output_dim = feature_dim
+
+    def forward(self, obs: th.Tensor, image_feature: th.Tensor | None = None) -> th.Tensor:
+        return super().forward(obs)
 
 
 class ImageEncoder(nn.Module):
@@ -220,7 +239,8 @@ class RecurrentObservationEncoder(nn.Module):
     :param feature_dim: size of the encoder's output, fed to the LSTM (``encoder.output_dim`` with ``encoder``)
     :param lstm_hidden_size: width of the LSTM
     :param lstm_layers: number of stacked LSTM layers
-    :param encoder: a module mapping an observation batch to (B, ``encoder.output_dim``) features, instead of the MLP
+    :param encoder: a module ``(obs, image_feature=None) -> (B, encoder.output_dim)`` features, instead of the
+        :class:`MLPEncoder`
     """
 
     def __init__(
@@ -235,10 +255,8 @@ class RecurrentObservationEncoder(nn.Module):
     ) -> None:
         super().__init__()
         self.normalizer = normalizer
-        if encoder is None:
-            self.encoder: nn.Module = nn.Sequential(mlp(obs_dim, encoder_arch, feature_dim), nn.ReLU())
-        else:
-            self.encoder, feature_dim = encoder, int(encoder.output_dim)
+        self.encoder = encoder if encoder is not None else MLPEncoder(obs_dim, encoder_arch, feature_dim)
+        feature_dim = int(self.encoder.output_dim)
         self.lstm = nn.LSTM(feature_dim, lstm_hidden_size, num_layers=lstm_layers, batch_first=True)
         self.lstm_layers = lstm_layers
         self.lstm_hidden_size = lstm_hidden_size
@@ -265,7 +283,7 @@ class RecurrentObservationEncoder(nn.Module):
         :return: the feature of o_t, shape (B, hidden), and the LSTM state after o_t
         """
         h, c = hidden
-        x = self.encoder(obs, image_feature) if isinstance(self.encoder, DictObservationEncoder) else self.encoder(obs)
+        x = self.encoder(obs, image_feature)
         h_new, c_new = [], []
         # nn.LSTM's equations for one step, written out on its own parameters (same state dict): for a single step
         # this is ~2.5x faster than the fused kernel when acting and ~1.5x in training (fewer layout conversions).
@@ -360,10 +378,8 @@ class Proposer(nn.Module):
         self.normalizer = normalizer
         self.noise_dim = noise_dim
         state_dim = normalizer.center.shape[0]
-        if encoder is None:
-            self.encoder: nn.Module = nn.Sequential(mlp(obs_dim, encoder_arch, feature_dim), nn.ReLU())
-        else:
-            self.encoder, feature_dim = encoder, int(encoder.output_dim)
+        self.encoder = encoder if encoder is not None else MLPEncoder(obs_dim, encoder_arch, feature_dim)
+        feature_dim = int(self.encoder.output_dim)
         self.head = SplitInputMLP(feature_dim, noise_dim, head_arch, state_dim)
 
     def forward(
@@ -380,8 +396,7 @@ class Proposer(nn.Module):
         :param image_feature: the shared image encoder's output for ``obs``, when the caller already computed it
         :return: proposed states, shape (B, n_samples, state_dim)
         """
-        encoder = self.encoder
-        feature = encoder(obs, image_feature) if isinstance(encoder, DictObservationEncoder) else encoder(obs)
+        feature = self.encoder(obs, image_feature)
         n = feature.shape[0]
         noise = th.randn(n, n_samples, self.noise_dim, device=feature.device, generator=generator, dtype=feature.dtype)
         out = self.head(feature, noise)

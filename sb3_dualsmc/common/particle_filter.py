@@ -207,10 +207,8 @@ class ParticleFilter:
         # an image encoder that Z shares with P runs once per observation: kept for the resampling of the same o_t
         image_feature = self.observation_model.image_feature(obs) if isinstance(obs, dict) else None
         self._image_feature = (obs, image_feature) if image_feature is not None else None
-        if image_feature is None:
-            features, hidden = self.observation_model.encode(obs, belief.hidden)
-        else:
-            features, hidden = self.observation_model.encode(obs, belief.hidden, image_feature)
+        extra = () if image_feature is None else (image_feature,)
+        features, hidden = self.observation_model.encode(obs, belief.hidden, *extra)
         log_z = th.nn.functional.logsigmoid(self.observation_model.logits(features, belief.particles))
         log_weights, degenerate = rs.normalize_log_weights(belief.log_weights + log_z)
         weights = log_weights.exp()

@@ -80,12 +80,7 @@ def plot_floor_episode(record: dict, path: str | Path, n_panels: int = 6, env_id
     for ax in list(axes.flat)[len(steps) :]:
         ax.axis("off")
     outcome = "reached the true target" if record["success"] else "did not reach the true target"
-    fig.suptitle(f"DualSMC, one held-out episode: {outcome} in {length} steps")
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, f"DualSMC, one held-out episode: {outcome} in {length} steps", path)
 
 
 def plot_light_dark_episode(record: dict, path: str | Path, n_frames: int = 5) -> Path:
@@ -126,7 +121,14 @@ def plot_light_dark_episode(record: dict, path: str | Path, n_frames: int = 5) -
         ax.imshow(np.asarray(record["observations"][t]["image"]).transpose(1, 2, 0))
         ax.set(title=f"robot's view, t = {t}", xticks=[], yticks=[])
     outcome = "reached the goal" if record["success"] else "did not reach the goal"
-    fig.suptitle(f"DualSMC on LightDark3D-v0, one held-out episode: {outcome} in {length} steps")
+    return _save(fig, f"DualSMC on LightDark3D-v0, one held-out episode: {outcome} in {length} steps", path)
+
+
+def _save(fig: Any, title: str, path: str | Path) -> Path:
+    """Title, lay out, write and close a figure."""
+    import matplotlib.pyplot as plt
+
+    fig.suptitle(title)
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=90)

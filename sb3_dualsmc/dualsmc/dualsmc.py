@@ -16,7 +16,7 @@ from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
 from sb3_dualsmc.common.buffers import BeliefDictReplayBuffer, BeliefReplayBuffer
-from sb3_dualsmc.common.networks import Observation
+from sb3_dualsmc.common.networks import Observation, observation_batch_size
 from sb3_dualsmc.common.particle_filter import (
     Belief,
     BeliefSummary,
@@ -536,17 +536,20 @@ class DualSMC(OffPolicyAlgorithm):
         assert self._belief is not None and self._summary is not None and self._last_states is not None
         assert self._last_obs is not None and isinstance(replay_buffer, BeliefReplayBuffer | BeliefDictReplayBuffer)
         next_states = self._true_states(infos, "step")
+        # o_{t+1}: SB3 has already reset the done envs, their last observation is in infos
         if isinstance(new_obs, dict):
             next_obs: Any = {key: np.array(value, copy=True) for key, value in new_obs.items()}
-            for i, done in enumerate(dones):
-                if done and infos[i].get("terminal_observation") is not None:
-                    for key in next_obs:
-                        next_obs[key][i] = infos[i]["terminal_observation"][key]
         else:
             next_obs = np.array(new_obs, dtype=np.float32, copy=True)
-            for i, done in enumerate(dones):
-                if done and infos[i].get("terminal_observation") is not None:
-                    next_obs[i] = infos[i]["terminal_observation"]
+        for i in np.flatnonzero(dones):
+            terminal = infos[i].get("terminal_observation")
+            if terminal is None:
+                continue
+            if isinstance(next_obs, dict):
+                for key in next_obs:
+                    next_obs[key][i] = terminal[key]
+            else:
+                next_obs[i] = terminal
         filt, summary = self.particle_filter, self._summary
         with th.inference_mode():
             # Algorithm 1, lines 9-13: resample and propose with o_t, advance by the executed a_t ...
@@ -804,7 +807,7 @@ class DualSMC(OffPolicyAlgorithm):
         :return: the action (unscaled to the action space) and the next belief state
         """
         obs, vectorized = self._check_observation(observation)
-        n_envs = next(iter(obs.values())).shape[0] if isinstance(obs, dict) else obs.shape[0]
+        n_envs = observation_batch_size(obs)
         self.policy.set_training_mode(False)
         with th.inference_mode():
             generator = None
@@ -835,8 +838,8 @@ class DualSMC(OffPolicyAlgorithm):
 
     # --- saving ------------------------------------------------------------------------------------------------
     def _excluded_save_params(self) -> list[str]:
-        acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "last_plan", "last_summary"]
-        acting += ["last_belief_mean"]
+        acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states"]
+        acting += ["last_plan", "last_summary", "last_belief_mean"]
         return [*super()._excluded_save_params(), *acting]
 
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
