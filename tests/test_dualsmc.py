@@ -260,6 +260,8 @@ def test_an_env_without_a_state_space_or_with_discrete_actions_is_refused() -> N
         ({"resample_every": 0}, "resample_every"),
         ({"resampling": "stratified-ish"}, "resampling"),
         ({"planner_entropy_coef": -1.0}, "planner_entropy_coef"),
+        ({"exploration_episodes": 1.5}, "exploration_episodes"),
+        ({"n_steps": 0}, "n_steps"),
         ({"policy_kwargs": {"net_arch": {"critc": [8]}}}, "net_arch"),
     ],
 )
@@ -352,6 +354,51 @@ def test_action_noise_perturbs_the_executed_action_while_learning_but_never_pred
     assert np.corrcoef(executed[:-1, 0], executed[1:, 0])[0, 1] > 0.5
     action, _ = model.predict(np.zeros(4, dtype=np.float32))
     np.testing.assert_array_equal(action, np.zeros(2))
+
+
+def test_exploration_episodes_are_acted_at_random_whole_episodes_at_a_time(monkeypatch) -> None:
+    from sb3_dualsmc.common.planner import PlanResult
+
+    steps = 10
+    model = tiny_model(short_episodes(n_envs=2, steps=steps), learning_starts=0, exploration_episodes=0.5)
+
+    def still(summary, deterministic, generator=None, record=False):  # a planner that always says "stay"
+        zeros = th.zeros(summary.mean.shape[0], 2)
+        return PlanResult(zeros, zeros.unsqueeze(1), th.zeros(summary.mean.shape[0], 1), None, th.zeros(1, dtype=th.long))
+
+    monkeypatch.setattr(model, "_plan", still)
+    model.learn(40 * steps * 2)
+    # (episode, step, env): every episode is either planned throughout (all actions 0) or random throughout
+    actions = model.replay_buffer.actions[: 40 * steps].reshape(40, steps, 2, 2)
+    moving = np.abs(actions).sum(-1) > 0
+    random_episode = moving.all(axis=1)
+    assert np.all(random_episode | ~moving.any(axis=1))
+    assert 0.25 < random_episode.mean() < 0.75  # about half, drawn per env and episode
+
+    never = tiny_model(short_episodes(steps=steps), learning_starts=0)
+    monkeypatch.setattr(never, "_plan", still)
+    never.learn(5 * steps)
+    np.testing.assert_array_equal(never.replay_buffer.actions[: 5 * steps], 0.0)
+
+
+def test_n_step_targets_reach_the_critic(monkeypatch) -> None:
+    model = tiny_model(short_episodes(steps=30), learning_starts=10, n_steps=3, gamma=0.9)
+    assert model.replay_buffer.n_steps == 3 and model.replay_buffer.gamma == 0.9
+    seen = []
+    sample = model.replay_buffer.sample
+
+    def spy(*args, **kwargs):
+        data = sample(*args, **kwargs)
+        seen.append(data.discounts)
+        return data
+
+    monkeypatch.setattr(model.replay_buffer, "sample", spy)
+    model.learn(60)
+    discounts = th.cat(seen).unique()
+    # full 3-step windows (γ³) and windows cut by an episode end or the newest transition (γ, γ²)
+    allowed = np.array([0.9, 0.81, 0.729])
+    assert np.all(np.isclose(discounts.numpy()[:, None], allowed[None]).any(axis=1))
+    assert np.isclose(float(discounts.min()), 0.729)
 
 
 def test_a_checkpoint_with_one_optimizer_group_per_network_still_loads(tmp_path) -> None:

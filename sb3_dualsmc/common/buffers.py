@@ -28,7 +28,11 @@ class BeliefReplayBufferSamples(NamedTuple):
     next_belief_mean: th.Tensor  # the belief after o_{t+1} (B, D)
     next_top_states: th.Tensor  # (B, M, D)
     next_top_weights: th.Tensor  # (B, M)
+    discounts: th.Tensor  # the discount of the bootstrapped value: γ^n for an n-step return of n transitions (B, 1)
 
+
+#: The fields that an n-step sample takes from its last transition (the bootstrap point) instead of its first
+NEXT_FIELDS = ("next_states", "next_belief_mean", "next_top_states", "next_top_weights")
 
 BELIEF_FIELDS = (
     "states",
@@ -77,7 +81,12 @@ class _BeliefFields:
         n_particles: int,
         top_m: int,
         lstm_shape: tuple[int, int],
+        n_steps: int = 1,
+        gamma: float = 0.99,
     ) -> None:
+        if not (isinstance(n_steps, int | np.integer) and n_steps >= 1):
+            raise ValueError(f"n_steps must be an integer >= 1, got {n_steps!r}")
+        self.n_steps, self.gamma = int(n_steps), float(gamma)
         if optimize_memory_usage:
             raise ValueError(f"{type(self).__name__} does not support optimize_memory_usage=True")
         super().__init__(buffer_size, observation_space, action_space, device, n_envs, False, handle_timeout_termination)
@@ -122,17 +131,48 @@ class _BeliefFields:
     def _observation_batch(self, store: Any, batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None) -> Any:
         raise NotImplementedError
 
+    def _n_step_returns(self, batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None) -> tuple:
+        """
+        The n-step return r_t + γ r_{t+1} + … + γ^{k−1} r_{t+k−1} of each sampled transition, cut at the first
+        termination or truncation (k ≤ n), as SB3's ``NStepReplayBuffer``; returns it (B, 1), the index of its last
+        transition (B,) and the bootstrap discount γ^k (B, 1).
+        """
+        # the newest transition ends every window, so no window runs into older data that pos is about to overwrite
+        last_valid = self.pos - 1
+        saved = self.timeouts[last_valid].copy()
+        self.timeouts[last_valid] = np.logical_or(saved, np.logical_not(self.dones[last_valid]))
+        try:
+            indices = (batch_inds[:, None] + np.arange(self.n_steps)[None]) % self.buffer_size  # (B, n)
+            ends = np.logical_or(self.dones[indices, env_indices[:, None]], self.timeouts[indices, env_indices[:, None]])
+            end = np.where(ends.any(axis=1), ends.argmax(axis=1), self.n_steps - 1)  # (B,)
+        finally:
+            self.timeouts[last_valid] = saved
+        mask = np.arange(self.n_steps)[None] <= end[:, None]
+        rewards = self._normalize_reward(self.rewards[indices, env_indices[:, None]], env)
+        discounts = self.gamma ** np.arange(self.n_steps, dtype=np.float32)[None]
+        returns = (rewards * discounts * mask).sum(axis=1, keepdims=True)
+        return returns, (batch_inds + end) % self.buffer_size, self.gamma ** (end + 1.0).reshape(-1, 1)
+
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> BeliefReplayBufferSamples:  # type: ignore[override]
         env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
-        dones = self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])
-        rewards = self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env)
+        if self.n_steps == 1:
+            last = batch_inds
+            rewards = self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env)
+            discounts = np.full((len(batch_inds), 1), self.gamma, dtype=np.float32)
+        else:
+            rewards, last, discounts = self._n_step_returns(batch_inds, env_indices, env)
+        dones = self.dones[last, env_indices] * (1 - self.timeouts[last, env_indices])
+        fields = {
+            name: getattr(self, name)[last if name in NEXT_FIELDS else batch_inds, env_indices] for name in BELIEF_FIELDS
+        }
         return BeliefReplayBufferSamples(
             self._observation_batch(self.observations, batch_inds, env_indices, env),
             self.to_torch(self.actions[batch_inds, env_indices]),
-            self._observation_batch(self.next_observations, batch_inds, env_indices, env),
+            self._observation_batch(self.next_observations, last, env_indices, env),
             self.to_torch(dones.reshape(-1, 1)),
-            self.to_torch(rewards),
-            *(self.to_torch(getattr(self, name)[batch_inds, env_indices]) for name in BELIEF_FIELDS),
+            self.to_torch(np.asarray(rewards, dtype=np.float32)),
+            *(self.to_torch(fields[name]) for name in BELIEF_FIELDS),
+            self.to_torch(np.asarray(discounts, dtype=np.float32)),
         )
 
 
@@ -154,6 +194,9 @@ class BeliefReplayBuffer(_BeliefFields, ReplayBuffer):
     :param n_particles: K
     :param top_m: M
     :param lstm_shape: (layers, hidden) of the observation model's LSTM
+    :param n_steps: n of the n-step returns that samples carry (1: one-step TD targets); the next observation, next
+        state and next belief of a sample are those at its return's end
+    :param gamma: the discount of the n-step returns
     """
 
     def _observation_batch(

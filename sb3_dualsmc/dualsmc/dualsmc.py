@@ -82,6 +82,13 @@ class DualSMC(OffPolicyAlgorithm):
     :param action_noise: exploration noise added to the executed (planned) action while learning, in the [-1, 1]
         scaled action space, then clipped (e.g. SB3's ``OrnsteinUhlenbeckActionNoise``: temporally correlated, so
         the agent wanders further than with independent noise; reset at episode ends). ``predict`` never adds it.
+    :param exploration_episodes: probability (0-1) that a training episode, drawn per environment at each episode
+        start, is an exploration episode acted as during ``learning_starts`` (uniform random actions plus
+        ``action_noise``) instead of by the planner; the filter still runs and every transition is stored. It keeps
+        feeding the replay buffer with the regions that the current policy no longer visits (an episode-level
+        ε-greedy). 0 (default): every episode after ``learning_starts`` is planned.
+    :param n_steps: the critic's targets are n-step returns r_t + … + γ^{n−1} r_{t+n−1} + γ^n Q(s_{t+n}, a') (cut at
+        episode ends), with a' from the belief after o_{t+n}; 1 (default): the one-step target of SAC
     :param n_particles: K, particles per environment
     :param resample_every: resample the particles every ``resample_every`` filter steps (the first included)
     :param proposer_fraction: (K − K') / K, the share of the particles that the proposer replaces at a resampling
@@ -158,6 +165,8 @@ class DualSMC(OffPolicyAlgorithm):
         train_freq: int | tuple[int, str] = 1,
         gradient_steps: int = 1,
         action_noise: ActionNoise | None = None,
+        exploration_episodes: float = 0.0,
+        n_steps: int = 1,
         n_particles: int = 100,
         resample_every: int = 8,
         proposer_fraction: float = 0.3,
@@ -215,6 +224,8 @@ class DualSMC(OffPolicyAlgorithm):
             sde_support=False,
             supported_action_spaces=None,  # checked below with a clearer message
         )
+        self.exploration_episodes = exploration_episodes
+        self.n_steps = n_steps
         self.n_particles = n_particles
         self.resample_every = resample_every
         self.proposer_fraction = proposer_fraction
@@ -248,6 +259,9 @@ class DualSMC(OffPolicyAlgorithm):
         self._belief: Belief | None = None
         self._summary: BeliefSummary | None = None
         self._last_states: np.ndarray | None = None
+        #: Per env: whether its current training episode is an exploration episode (see ``exploration_episodes``)
+        self._exploring: np.ndarray | None = None
+        self._exploration_rng = np.random.default_rng(seed)
         if self.env is not None:
             self._read_env_spaces()
         if _init_setup_model:
@@ -302,6 +316,8 @@ class DualSMC(OffPolicyAlgorithm):
             raise ValueError(f"planner_entropy_coef must be 'auto' or a float >= 0, got {self.planner_entropy_coef!r}")
         if self.mixed_precision not in (True, False, "auto"):
             raise ValueError(f"mixed_precision must be True, False or 'auto', got {self.mixed_precision!r}")
+        if not 0.0 <= float(self.exploration_episodes) <= 1.0:
+            raise ValueError(f"exploration_episodes is a probability in [0, 1], got {self.exploration_episodes!r}")
         if not 0.0 <= float(self.proposer_fraction) <= 1.0:
             raise ValueError(
                 f"proposer_fraction must lie in [0, 1] (K' = K·(1 − fraction) resampled particles, 0 <= K' <= K), "
@@ -361,6 +377,8 @@ class DualSMC(OffPolicyAlgorithm):
                 n_particles=self.particle_filter.n_particles,
                 top_m=self.top_m,
                 lstm_shape=lstm_shape,
+                n_steps=self.n_steps,
+                gamma=self.gamma,
                 **self.replay_buffer_kwargs,
             )
         self._convert_train_freq()
@@ -502,24 +520,35 @@ class DualSMC(OffPolicyAlgorithm):
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if will_reset or self._belief is None:
             assert self.env is not None and self._last_obs is not None
+            self._exploring = self._draw_exploring(self.n_envs)
             self._last_states = self._true_states(self.env.reset_infos, "reset")
             with th.inference_mode():
                 belief = self.particle_filter.initial_belief(self.n_envs, self.device)
                 self._belief, self._summary = self.particle_filter.update(belief, self._obs_tensor(self._last_obs))
         return result
 
+    def _draw_exploring(self, n_envs: int) -> np.ndarray:
+        """Draw, for ``n_envs`` new episodes, which are exploration episodes (probability ``exploration_episodes``)."""
+        if self.exploration_episodes <= 0:
+            return np.zeros(n_envs, dtype=bool)
+        return self._exploration_rng.random(n_envs) < self.exploration_episodes
+
     def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
-        if self.num_timesteps < learning_starts:
-            scaled_action = self.policy.scale_action(np.array([self.action_space.sample() for _ in range(n_envs)]))
+        random_action = self.policy.scale_action(np.array([self.action_space.sample() for _ in range(n_envs)]))
+        exploring = self._exploring if self._exploring is not None else np.zeros(n_envs, dtype=bool)
+        if self.num_timesteps < learning_starts or exploring.all():
+            scaled_action = random_action
         else:
             assert self._summary is not None
             self.policy.set_training_mode(False)
             with th.inference_mode():
                 plan = self._plan(self._summary, deterministic=False)
-            scaled_action = plan.actions.cpu().numpy()
+            scaled_action = np.where(exploring[:, None], random_action, plan.actions.cpu().numpy())
             # entropy (nats) of the planner's final trajectory weights: log N when uniform, 0 when one trajectory wins
             entropy = -(plan.log_weights.exp() * plan.log_weights).nan_to_num(0.0).sum(-1)
             self.logger.record_mean("planner/weight_entropy", float(entropy.mean()))
+        if self.exploration_episodes > 0:
+            self.logger.record_mean("rollout/exploration_episode", float(exploring.mean()))
         if action_noise is not None:
             scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
         return self.policy.unscale_action(scaled_action), scaled_action
@@ -596,6 +625,8 @@ class DualSMC(OffPolicyAlgorithm):
             done_mask = th.as_tensor(dones.astype(bool), device=self.device)
             idx = np.flatnonzero(dones)
             self._last_states[idx] = self._true_states([self.env.reset_infos[i] for i in idx], "reset")
+            if self._exploring is not None:
+                self._exploring[idx] = self._draw_exploring(len(idx))
             with th.inference_mode():
                 fresh = filt.reset(belief, done_mask)
                 fresh, fresh_summary = filt.update(fresh, self._obs_tensor(new_obs))
@@ -688,7 +719,7 @@ class DualSMC(OffPolicyAlgorithm):
                 next_mean, next_top = self._belief_input(data.next_belief_mean, data.next_top_states)
                 next_actions, next_log_pi = policy.actor.sample(next_top, next_mean)
                 next_q = policy.critic_target.min_q(data.next_states, next_actions) - ent_coef * next_log_pi
-                target_q = rewards + (1.0 - dones) * self.gamma * next_q
+                target_q = rewards + (1.0 - dones) * data.discounts.squeeze(-1) * next_q  # γ^n for n-step returns
             current_q = policy.critic(data.states, data.actions)
             critic_loss = 0.5 * ((current_q - target_q.unsqueeze(0)) ** 2).mean(-1).sum()
 
