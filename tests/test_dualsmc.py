@@ -417,3 +417,27 @@ def test_a_checkpoint_with_one_optimizer_group_per_network_still_loads(tmp_path)
         if i in optimizer["state"]:
             assert th.equal(state["state"][i]["exp_avg"], optimizer["state"][i]["exp_avg"])
     assert all(th.equal(a, b) for a, b in zip(model.policy.parameters(), other.policy.parameters(), strict=True))
+
+
+def test_the_planners_bfloat16_copies_follow_every_update() -> None:
+    model = tiny_model(short_episodes(steps=30), learning_starts=10, mixed_precision=True)
+    model.learn(20)
+    actor, _, critic = model._planner_networks(True)
+    assert actor.net[0].weight.dtype == th.bfloat16 and actor.net[-1].weight.dtype == th.float32  # output layer fp32
+    assert critic.weights[0].dtype == th.bfloat16 and critic.weights[-1].dtype == th.float32
+    before = actor.net[0].weight.float().clone()
+    np.testing.assert_allclose(before, model.policy.actor.net[0].weight.detach(), atol=1e-2)
+    model.learn(5, reset_num_timesteps=False)  # five more gradient updates
+    actor, _, critic = model._planner_networks(True)
+    assert not th.equal(actor.net[0].weight.float(), before)
+    np.testing.assert_allclose(actor.net[0].weight.float(), model.policy.actor.net[0].weight.detach(), atol=1e-2)
+    # the copies compute what the float32 networks compute, to bfloat16 precision
+    states, actions = th.rand(7, 2, 2), th.rand(7, 1, 2) * 2 - 1
+    with th.inference_mode(), th.autocast("cpu", dtype=th.bfloat16):
+        q_copy = critic.min_q(states, actions)
+    with th.inference_mode():
+        q_fp32 = model.policy.critic.min_q(states, actions)
+    assert q_copy.dtype == th.float32
+    np.testing.assert_allclose(q_copy, q_fp32, atol=0.05)
+    # the float32 path hands the planner the policy's own networks
+    assert model._planner_networks(False)[0] is model.policy.actor

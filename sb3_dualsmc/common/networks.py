@@ -87,6 +87,32 @@ class SplitInputMLP(nn.Module):
         return self.rest(self.first_a(a).unsqueeze(1) + self.first_b(b))
 
 
+def reduced_precision_copy(module: nn.Module, dtype: th.dtype = th.bfloat16) -> nn.Module:
+    """
+    A frozen copy of ``module`` whose hidden layers hold ``dtype`` weights (every ``nn.Linear`` but the float32
+    :class:`OutputLinear`, and every layer of a :class:`TwinCritic` but its last), for use inside a ``dtype`` autocast
+    region: autocast then has no weight to cast at each call, which is most of its cost at small batches. Refresh it
+    from the float32 module with :func:`refresh_copy` after the module's weights change.
+    """
+    import copy
+
+    clone = copy.deepcopy(module).requires_grad_(False)
+    for sub in clone.modules():
+        if isinstance(sub, nn.Linear) and not isinstance(sub, OutputLinear):
+            sub.to(dtype)
+        elif isinstance(sub, TwinCritic):
+            for param in [*sub.weights[:-1], *sub.biases[:-1]]:
+                param.data = param.data.to(dtype)
+    return clone
+
+
+def refresh_copy(clone: nn.Module, module: nn.Module) -> None:
+    """Copy ``module``'s parameters into ``clone`` (from :func:`reduced_precision_copy`), converting their dtype."""
+    with th.no_grad():
+        for target, source in zip(clone.parameters(), module.parameters(), strict=True):
+            target.copy_(source)
+
+
 def frozen_call(module: nn.Module, *args: th.Tensor) -> th.Tensor:
     """``module(*args)`` with its parameters detached: gradients reach the inputs only (a loss scored by a network
     that it must not train)."""

@@ -13,10 +13,11 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
+from torch import nn
 from torch.nn import functional as F
 
 from sb3_dualsmc.common.buffers import BeliefDictReplayBuffer, BeliefReplayBuffer
-from sb3_dualsmc.common.networks import Observation, observation_batch_size
+from sb3_dualsmc.common.networks import Observation, observation_batch_size, reduced_precision_copy, refresh_copy
 from sb3_dualsmc.common.particle_filter import (
     Belief,
     BeliefSummary,
@@ -261,6 +262,10 @@ class DualSMC(OffPolicyAlgorithm):
         self._last_states: np.ndarray | None = None
         #: Per env: whether its current training episode is an exploration episode (see ``exploration_episodes``)
         self._exploring: np.ndarray | None = None
+        # bfloat16 copies of π, T and Q for the planner's large batches (see _planner_networks)
+        self._planner_copies: tuple[nn.Module, ...] | None = None
+        self._planner_copies_version: tuple[int, int] | None = None
+        self._parameters_version = 0
         self._exploration_rng = np.random.default_rng(seed)
         if self.env is not None:
             self._read_env_spaces()
@@ -412,16 +417,23 @@ class DualSMC(OffPolicyAlgorithm):
             self.ent_coef_tensor = th.tensor(float(self.ent_coef), device=self.device)
 
     # --- the networks as the filter and the planner see them ---------------------------------------------------
-    def _policy_fn(
-        self, top_states: th.Tensor, mean: th.Tensor, generator: th.Generator | None
-    ) -> tuple[th.Tensor, th.Tensor]:
-        return self.policy.actor.sample(top_states, mean, generator)
-
-    def _model_fn(self, states: th.Tensor, actions: th.Tensor, generator: th.Generator | None) -> tuple[th.Tensor, th.Tensor]:
-        return self.policy.transition_model.sample(states, actions, generator)
-
-    def _value_fn(self, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        return self.policy.critic.min_q(states, actions)
+    def _planner_networks(self, reduced_precision: bool) -> tuple[nn.Module, nn.Module, nn.Module]:
+        """
+        π, T and Q as the planner calls them: the policy's own float32 networks, or (``reduced_precision``) frozen copies
+        whose hidden layers hold bfloat16 weights, refreshed from the float32 weights whenever a gradient update or a
+        load has changed them since the last plan (one conversion per update instead of one per layer call).
+        """
+        nets = (self.policy.actor, self.policy.transition_model, self.policy.critic)
+        if not reduced_precision:
+            return nets
+        version = (self._n_updates, self._parameters_version)
+        if self._planner_copies is None:
+            self._planner_copies = tuple(reduced_precision_copy(net, th.bfloat16) for net in nets)
+        elif self._planner_copies_version != version:
+            for clone, net in zip(self._planner_copies, nets, strict=True):
+                refresh_copy(clone, net)
+        self._planner_copies_version = version
+        return self._planner_copies
 
     def _belief_input(self, mean: th.Tensor, top_states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """What π and the planner see of a belief: the mean and the top-M particles (DualSMC), or, for the SMCP
@@ -438,16 +450,24 @@ class DualSMC(OffPolicyAlgorithm):
         n_envs, top_m = summary.top_states.shape[:2]
         rows = n_envs * self.n_trajectories * top_m * (top_m if self.planner_type == "pi_smcp" else 1)
         use_bf16 = self._autocast_dtype is not None and rows >= PLANNER_MIXED_PRECISION_MIN_ROWS
+        actor, transition, critic = self._planner_networks(use_bf16)
         with th.autocast(self.device.type, dtype=self._autocast_dtype or th.float32, enabled=use_bf16):
-            return self._plan_batch(summary, deterministic, generator, record)
+            return self._plan_batch(summary, deterministic, generator, record, actor, transition, critic)
 
     def _plan_batch(
-        self, summary: BeliefSummary, deterministic: bool, generator: th.Generator | None, record: bool
+        self,
+        summary: BeliefSummary,
+        deterministic: bool,
+        generator: th.Generator | None,
+        record: bool,
+        actor: nn.Module,
+        transition: nn.Module,
+        critic: nn.Module,
     ) -> PlanResult:
         kwargs = {
-            "policy": self._policy_fn,
-            "model": self._model_fn,
-            "value": self._value_fn,
+            "policy": actor.sample,
+            "model": transition.sample,
+            "value": critic.min_q,
             "deterministic": deterministic,
             "generator": generator,
             "record_trajectories": record,
@@ -869,7 +889,8 @@ class DualSMC(OffPolicyAlgorithm):
 
     # --- saving ------------------------------------------------------------------------------------------------
     def _excluded_save_params(self) -> list[str]:
-        acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states"]
+        acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "_planner_copies"]
+        acting += ["_planner_copies_version"]
         acting += ["last_plan", "last_summary", "last_belief_mean"]
         return [*super()._excluded_save_params(), *acting]
 
@@ -887,6 +908,7 @@ class DualSMC(OffPolicyAlgorithm):
             merged = {**groups[0], "params": [i for group in groups for i in group["params"]]}
             params["policy.optimizer"] = {**optimizer, "param_groups": [merged]}
         super().set_parameters(params, exact_match=exact_match, device=device)
+        self._parameters_version = getattr(self, "_parameters_version", 0) + 1  # the planner's copies are stale
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts = ["policy", "policy.optimizer"]
