@@ -441,3 +441,34 @@ def test_the_planners_bfloat16_copies_follow_every_update() -> None:
     np.testing.assert_allclose(q_copy, q_fp32, atol=0.05)
     # the float32 path hands the planner the policy's own networks
     assert model._planner_networks(False)[0] is model.policy.actor
+
+
+def test_fourier_state_features_feed_every_state_reading_network_and_survive_save_load(tmp_path) -> None:
+    from sb3_dualsmc.common.networks import StateNormalizer
+
+    normalizer = StateNormalizer(spaces.Box(np.zeros(2, np.float32), np.array([2.0, 1.0], np.float32)), fourier_frequencies=3)
+    assert normalizer.feature_dim == 2 + 2 * 3 * 2
+    features = normalizer.features(th.tensor([[1.0, 0.75]]))  # normalised (0, 0.5)
+    np.testing.assert_allclose(features[0, :2], [0.0, 0.5])
+    # sin(2^k π u) for u = 0 then 0.5, k = 0, 1, 2; then the cosines
+    np.testing.assert_allclose(features[0, 2:8], [0, 0, 0, 1, 0, 0], atol=1e-6)
+    np.testing.assert_allclose(features[0, 8:], [1, 1, 1, 0, -1, 1], atol=1e-6)
+    # two states 0.02 apart across a wall differ by O(1) in the top octave, not by 0.02
+    fine = StateNormalizer(spaces.Box(np.zeros(2, np.float32), np.array([2.0, 1.0], np.float32)), fourier_frequencies=6)
+    close = fine.features(th.tensor([[1.0, 0.49], [1.0, 0.51]]))
+    assert (close[0] - close[1]).abs().max() > 0.5
+
+    kwargs = {**TINY["policy_kwargs"], "state_fourier_frequencies": 2}
+    model = tiny_model(short_episodes(steps=30), learning_starts=10, policy_kwargs=kwargs)
+    policy = model.policy
+    width = 2 + 2 * 2 * 2
+    assert policy.critic.weights[0].shape[1] == width + 2  # (features, action)
+    assert policy.actor.net[0].in_features == width * (model.top_m + 1)
+    assert policy.transition_model.net[0].in_features == width + 2
+    model.learn(40)
+    obs = np.array([0.5, 1.5, 0.2, 0.3], dtype=np.float32)
+    action, _ = model.predict(obs, deterministic=True)
+    model.save(tmp_path / "fourier")
+    loaded = DualSMC.load(tmp_path / "fourier", buffer_size=10)
+    assert loaded.policy.normalizer.fourier_frequencies == 2
+    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], action, atol=1e-6)

@@ -122,13 +122,21 @@ def frozen_call(module: nn.Module, *args: th.Tensor) -> th.Tensor:
 
 class StateNormalizer(nn.Module):
     """
-    Affine map of a state space onto [-1, 1] per bounded dimension (unbounded dimensions pass unchanged).
+    Affine map of a state space onto [-1, 1] per bounded dimension (unbounded dimensions pass unchanged), and the
+    input features of a state for the networks that read one (Z's head, T, Q, π): the normalised state u, plus, with
+    ``fourier_frequencies`` = L > 0, sin(2^k π u) and cos(2^k π u) for k = 0 … L − 1 of every bounded dimension (a
+    Fourier feature encoding of the state: ReLU networks fit smooth functions of their input first, so without it they
+    blur values across thin walls, e.g. the floor domain's middle wall between two floors whose states are 0.02 apart).
 
     :param state_space: the environment's state space (a ``Box``)
+    :param fourier_frequencies: L, the number of octaves of sin/cos features (0: the normalised state only, the paper's
+        input)
     """
 
-    def __init__(self, state_space: spaces.Box) -> None:
+    def __init__(self, state_space: spaces.Box, fourier_frequencies: int = 0) -> None:
         super().__init__()
+        if not (isinstance(fourier_frequencies, int | np.integer) and fourier_frequencies >= 0):
+            raise ValueError(f"state_fourier_frequencies must be an integer >= 0, got {fourier_frequencies!r}")
         low = np.asarray(state_space.low, dtype=np.float64)
         high = np.asarray(state_space.high, dtype=np.float64)
         bounded = np.isfinite(low) & np.isfinite(high)
@@ -140,6 +148,21 @@ class StateNormalizer(nn.Module):
         self.register_buffer("low", th.as_tensor(np.where(np.isfinite(low), low, -np.inf), dtype=th.float32))
         self.register_buffer("high", th.as_tensor(np.where(np.isfinite(high), high, np.inf), dtype=th.float32))
         self.bounded = bool(bounded.any())
+        self.fourier_frequencies = int(fourier_frequencies)
+        # not persistent: checkpoints without the encoding keep their state dict
+        self.register_buffer("_bounded_index", th.as_tensor(np.flatnonzero(bounded), dtype=th.long), persistent=False)
+        octaves = th.pi * 2.0 ** th.arange(self.fourier_frequencies, dtype=th.float32)
+        self.register_buffer("_octaves", octaves, persistent=False)
+        #: size of :meth:`features`' output: D + 2 · L · (number of bounded dimensions)
+        self.feature_dim = len(center) + 2 * self.fourier_frequencies * int(bounded.sum())
+
+    def features(self, state: th.Tensor) -> th.Tensor:
+        """The networks' input features of ``state`` (..., D): shape (..., :attr:`feature_dim`)."""
+        unit = self(state)
+        if self.fourier_frequencies == 0:
+            return unit
+        angles = (unit.index_select(-1, self._bounded_index).unsqueeze(-1) * self._octaves).flatten(-2)
+        return th.cat([unit, th.sin(angles), th.cos(angles)], dim=-1)
 
     def forward(self, state: th.Tensor) -> th.Tensor:
         return (state - self.center) / self.half_range
@@ -357,7 +380,7 @@ class ObservationModel(RecurrentObservationEncoder):
         encoder: nn.Module | None = None,
     ) -> None:
         super().__init__(obs_dim, normalizer, encoder_arch, feature_dim, lstm_hidden_size, lstm_layers, encoder)
-        self.head = SplitInputMLP(lstm_hidden_size, normalizer.center.shape[0], head_arch, 1)
+        self.head = SplitInputMLP(lstm_hidden_size, normalizer.feature_dim, head_arch, 1)
 
     def logits(self, features: th.Tensor, states: th.Tensor, frozen: bool = False) -> th.Tensor:
         """
@@ -369,8 +392,8 @@ class ObservationModel(RecurrentObservationEncoder):
         :return: logits, shape (B, P)
         """
         if frozen:
-            return frozen_call(self.head, features, self.normalizer(states)).squeeze(-1)
-        return self.head(features, self.normalizer(states)).squeeze(-1)
+            return frozen_call(self.head, features, self.normalizer.features(states)).squeeze(-1)
+        return self.head(features, self.normalizer.features(states)).squeeze(-1)
 
 
 class Proposer(nn.Module):
@@ -445,7 +468,7 @@ class TransitionModel(nn.Module):
         super().__init__()
         self.normalizer = normalizer
         self.state_dim = state_dim = normalizer.center.shape[0]
-        self.net = mlp(state_dim + action_dim, net_arch, 2 * state_dim + 1)
+        self.net = mlp(normalizer.feature_dim + action_dim, net_arch, 2 * state_dim + 1)
 
     def forward(self, states: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """
@@ -454,7 +477,7 @@ class TransitionModel(nn.Module):
         :return: mean and log-std of the residual s' − s (each (..., state_dim)) and the reward (...)
         """
         actions = actions.expand(*states.shape[:-1], actions.shape[-1])
-        out = self.net(th.cat([self.normalizer(states), actions], dim=-1))
+        out = self.net(th.cat([self.normalizer.features(states), actions], dim=-1))
         d = self.state_dim
         return out[..., :d], th.clamp(out[..., d : 2 * d], LOG_STD_MIN, LOG_STD_MAX), out[..., 2 * d]
 
@@ -491,7 +514,7 @@ class TwinCritic(nn.Module):
         super().__init__()
         self.normalizer = normalizer
         self.n_critics = n_critics
-        dims = [normalizer.center.shape[0] + action_dim, *net_arch, 1]
+        dims = [normalizer.feature_dim + action_dim, *net_arch, 1]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for d_in, d_out in itertools.pairwise(dims):
@@ -511,9 +534,8 @@ class TwinCritic(nn.Module):
         :return: Q-values of every critic, shape (n_critics, ...)
         """
         lead = states.shape[:-1]
-        x = th.cat([self.normalizer(states), actions.expand(*lead, actions.shape[-1])], dim=-1).reshape(
-            1, -1, states.shape[-1] + actions.shape[-1]
-        )
+        x = th.cat([self.normalizer.features(states), actions.expand(*lead, actions.shape[-1])], dim=-1)
+        x = x.reshape(1, -1, x.shape[-1])
         x = x.expand(self.n_critics, -1, -1)
         n_layers = len(self.weights)
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
@@ -544,7 +566,7 @@ class BeliefActor(nn.Module):
         super().__init__()
         self.normalizer = normalizer
         self.action_dim = action_dim
-        self.net = mlp(normalizer.center.shape[0] * (top_m + 1), net_arch, 2 * action_dim)
+        self.net = mlp(normalizer.feature_dim * (top_m + 1), net_arch, 2 * action_dim)
 
     def distribution(self, top_states: th.Tensor, mean_state: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -552,7 +574,8 @@ class BeliefActor(nn.Module):
         :param mean_state: the belief mean, shape (..., state_dim)
         :return: mean and log-std of the Gaussian before the tanh, each (..., action_dim)
         """
-        x = th.cat([self.normalizer(mean_state).unsqueeze(-2), self.normalizer(top_states)], dim=-2).flatten(-2)
+        features = self.normalizer.features
+        x = th.cat([features(mean_state).unsqueeze(-2), features(top_states)], dim=-2).flatten(-2)
         mean, log_std = self.net(x).split(self.action_dim, dim=-1)
         return mean, th.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
 

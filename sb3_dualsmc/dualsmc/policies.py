@@ -60,6 +60,8 @@ class DualSMCPolicy(BasePolicy):
     :param use_proposer: build P (False for the "DualSMC w/o proposer" ablation)
     :param use_lstm_filter: also build the LSTM state estimator of the "LSTM filter" baseline
     :param n_critics: number of Q-networks
+    :param state_fourier_frequencies: L, octaves of sin/cos features of the normalised state that Z's head, T, Q and π
+        read besides the state itself (0: the state only, as the paper; see :class:`StateNormalizer`)
     :param optimizer_class: the optimizer of all networks (one parameter group)
     :param optimizer_kwargs: extra arguments of the optimizer (Adam defaults to ``fused=True``)
     """
@@ -81,6 +83,7 @@ class DualSMCPolicy(BasePolicy):
         use_proposer: bool = True,
         use_lstm_filter: bool = False,
         n_critics: int = 2,
+        state_fourier_frequencies: int = 0,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
@@ -107,6 +110,7 @@ class DualSMCPolicy(BasePolicy):
         self.use_proposer = use_proposer
         self.use_lstm_filter = use_lstm_filter
         self.n_critics = n_critics
+        self.state_fourier_frequencies = state_fourier_frequencies
         self._build(lr_schedule)
 
     @staticmethod
@@ -143,7 +147,7 @@ class DualSMCPolicy(BasePolicy):
     def _build(self, lr_schedule: Schedule) -> None:
         action_dim = int(np.prod(self.action_space.shape))
         arch = self.net_arch
-        self.normalizer = StateNormalizer(self.state_space)
+        self.normalizer = StateNormalizer(self.state_space, self.state_fourier_frequencies)
         obs_dim = 0
         z_encoder = p_encoder = lstm_encoder = None
         if self.image_key is None:
@@ -226,6 +230,7 @@ class DualSMCPolicy(BasePolicy):
             use_proposer=self.use_proposer,
             use_lstm_filter=self.use_lstm_filter,
             n_critics=self.n_critics,
+            state_fourier_frequencies=self.state_fourier_frequencies,
         )
         return data
 
