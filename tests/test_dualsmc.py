@@ -472,3 +472,12 @@ def test_fourier_state_features_feed_every_state_reading_network_and_survive_sav
     loaded = DualSMC.load(tmp_path / "fourier", buffer_size=10)
     assert loaded.policy.normalizer.fourier_frequencies == 2
     np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], action, atol=1e-6)
+
+
+def test_fourier_networks_choose_which_networks_read_the_fourier_features() -> None:
+    kwargs = {**TINY["policy_kwargs"], "state_fourier_frequencies": 2, "fourier_networks": ["critic", "actor"]}
+    policy = tiny_model(policy_kwargs=kwargs).policy
+    assert policy.critic.normalizer.feature_dim == policy.actor.normalizer.feature_dim == 2 + 8
+    assert policy.observation_model.normalizer.feature_dim == policy.transition_model.normalizer.feature_dim == 2
+    with pytest.raises(ValueError, match="fourier_networks"):
+        tiny_model(policy_kwargs={**TINY["policy_kwargs"], "state_fourier_frequencies": 2, "fourier_networks": ["qnet"]})

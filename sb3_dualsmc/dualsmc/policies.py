@@ -33,6 +33,10 @@ DEFAULT_NET_ARCH: dict[str, list[int]] = {
 }
 
 
+#: The networks that read a state and can take its Fourier features (``fourier_networks``)
+FOURIER_NETWORKS = ("observation_model", "transition_model", "critic", "actor")
+
+
 class DualSMCPolicy(BasePolicy):
     """
     Holds the networks of DualSMC: observation model Z (with its LSTM), proposer P, transition model T (which also
@@ -62,6 +66,8 @@ class DualSMCPolicy(BasePolicy):
     :param n_critics: number of Q-networks
     :param state_fourier_frequencies: L, octaves of sin/cos features of the normalised state that Z's head, T, Q and π
         read besides the state itself (0: the state only, as the paper; see :class:`StateNormalizer`)
+    :param fourier_networks: which of the state-reading networks get those features: any of ``"observation_model"``
+        (Z's head), ``"transition_model"``, ``"critic"``, ``"actor"``; the others read the normalised state only
     :param optimizer_class: the optimizer of all networks (one parameter group)
     :param optimizer_kwargs: extra arguments of the optimizer (Adam defaults to ``fused=True``)
     """
@@ -84,6 +90,7 @@ class DualSMCPolicy(BasePolicy):
         use_lstm_filter: bool = False,
         n_critics: int = 2,
         state_fourier_frequencies: int = 0,
+        fourier_networks: tuple[str, ...] | list[str] = FOURIER_NETWORKS,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
@@ -111,6 +118,10 @@ class DualSMCPolicy(BasePolicy):
         self.use_lstm_filter = use_lstm_filter
         self.n_critics = n_critics
         self.state_fourier_frequencies = state_fourier_frequencies
+        unknown = set(fourier_networks) - set(FOURIER_NETWORKS)
+        if unknown:
+            raise ValueError(f"Unknown fourier_networks {sorted(unknown)}; choose from {list(FOURIER_NETWORKS)}")
+        self.fourier_networks = tuple(fourier_networks)
         self._build(lr_schedule)
 
     @staticmethod
@@ -148,6 +159,10 @@ class DualSMCPolicy(BasePolicy):
         action_dim = int(np.prod(self.action_space.shape))
         arch = self.net_arch
         self.normalizer = StateNormalizer(self.state_space, self.state_fourier_frequencies)
+        plain = StateNormalizer(self.state_space) if self.state_fourier_frequencies else self.normalizer
+
+        def normalizer_of(network: str) -> StateNormalizer:
+            return self.normalizer if network in self.fourier_networks else plain
         obs_dim = 0
         z_encoder = p_encoder = lstm_encoder = None
         if self.image_key is None:
@@ -158,7 +173,7 @@ class DualSMCPolicy(BasePolicy):
             lstm_encoder = self._dict_encoder(False)
         self.observation_model = ObservationModel(
             obs_dim,
-            self.normalizer,
+            normalizer_of("observation_model"),
             arch["observation_encoder"],
             self.observation_feature_dim,
             self.lstm_hidden_size,
@@ -193,11 +208,11 @@ class DualSMCPolicy(BasePolicy):
             if self.use_lstm_filter
             else None
         )
-        self.transition_model = TransitionModel(self.normalizer, action_dim, arch["transition"])
-        self.critic = TwinCritic(self.normalizer, action_dim, arch["critic"], self.n_critics)
+        self.transition_model = TransitionModel(normalizer_of("transition_model"), action_dim, arch["transition"])
+        self.critic = TwinCritic(normalizer_of("critic"), action_dim, arch["critic"], self.n_critics)
         self.critic_target = copy.deepcopy(self.critic)
         self.critic_target.requires_grad_(False)
-        self.actor = BeliefActor(self.normalizer, self.top_m, action_dim, arch["actor"])
+        self.actor = BeliefActor(normalizer_of("actor"), self.top_m, action_dim, arch["actor"])
         # One optimizer and one parameter group for all networks: the same per-parameter Adam as five optimizers, in
         # one fused step (one kernel call, where the optimizer supports it).
         kwargs = dict(self.optimizer_kwargs)
@@ -231,6 +246,7 @@ class DualSMCPolicy(BasePolicy):
             use_lstm_filter=self.use_lstm_filter,
             n_critics=self.n_critics,
             state_fourier_frequencies=self.state_fourier_frequencies,
+            fourier_networks=self.fourier_networks,
         )
         return data
 
