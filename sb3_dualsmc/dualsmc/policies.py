@@ -163,6 +163,7 @@ class DualSMCPolicy(BasePolicy):
 
         def normalizer_of(network: str) -> StateNormalizer:
             return self.normalizer if network in self.fourier_networks else plain
+
         obs_dim = 0
         z_encoder = p_encoder = lstm_encoder = None
         if self.image_key is None:
