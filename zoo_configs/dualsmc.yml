@@ -29,6 +29,18 @@ FloorPositioning-v0:
   # 40,000 steps (docs/results.md); with it the fully observed agent reaches 100 % / 21.4 steps by 15,000 steps.
   noise_type: "ornstein-uhlenbeck"
   noise_std: 0.5
+  # What made both floors learnable together (the paper is silent on all four; docs/results.md, "One floor at a time"):
+  # - Fourier features of the state (5 octaves) for T, Q and pi, so that the networks can tell apart the two floors'
+  #   states on either side of the middle wall (0.02 apart, opposite ways to the target); Z keeps the plain state.
+  policy_kwargs: "dict(state_fourier_frequencies=5, fourier_networks=('transition_model', 'critic', 'actor'))"
+  # - a fifth of the training episodes acted at random, so the floor the policy currently fails keeps being visited;
+  exploration_episodes: 0.2
+  # - 3-step critic targets (the +100 at the target's rim reaches back faster);
+  n_steps: 3
+  # - a wider policy (target entropy 0 instead of -|A| = -2), so the planner's 30 proposals differ enough for Q to choose.
+  target_entropy: 0.0
+  # An unbiased subsample of 16 + 16 of the K + K negatives in Z's loss (speed: docs/results.md, "Speed").
+  discriminator_negatives: 16
 
 # Column C: modified Reacher (paper's Table "Training hyper-parameters", REFERENCE.md section 1). The paper trains for
 # 5,000 episodes of 50 steps (Reacher-v5's time limit, which never terminates early): n_timesteps = 250,000 exactly.

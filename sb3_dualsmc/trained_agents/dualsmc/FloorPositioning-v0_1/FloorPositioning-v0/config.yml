@@ -1,10 +1,13 @@
 batch_size: 64
 buffer_size: 100000
+discriminator_negatives: 16
+exploration_episodes: 0.2
 gamma: 0.95
 gradient_steps: 1
 learning_rate: 0.001
 learning_starts: 5000
 n_particles: 100
+n_steps: 3
 n_timesteps: 1000000.0
 n_trajectories: 30
 noise_std: 0.5
@@ -12,8 +15,11 @@ noise_type: ornstein-uhlenbeck
 planner_resample_every: 3
 planning_horizon: 10
 policy: MlpPolicy
+policy_kwargs: dict(state_fourier_frequencies=5, fourier_networks=('transition_model',
+  'critic', 'actor'))
 proposer_fraction: 0.3
 resample_every: 8
+target_entropy: 0.0
 tau: 0.005
 top_m: 3
 train_freq: 1
