@@ -33,6 +33,7 @@ TINY_DUALSMC = [
     "buffer_size:1000",
     "learning_starts:50",
     "batch_size:16",
+    "exploration_episodes:0.0",  # the floor config explores at random in a fifth of its episodes: keep these planned
     TINY_POLICY,
 ]
 TINY_KWARGS = {
