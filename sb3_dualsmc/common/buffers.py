@@ -131,7 +131,9 @@ class _BeliefFields:
     def _observation_batch(self, store: Any, batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None) -> Any:
         raise NotImplementedError
 
-    def _n_step_returns(self, batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None) -> tuple:
+    def _n_step_returns(
+        self, batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """
         The n-step return r_t + γ r_{t+1} + … + γ^{k−1} r_{t+k−1} of each sampled transition, cut at the first
         termination or truncation (k ≤ n), as SB3's ``NStepReplayBuffer``; returns it (B, 1), the index of its last
@@ -155,24 +157,19 @@ class _BeliefFields:
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> BeliefReplayBufferSamples:  # type: ignore[override]
         env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
-        if self.n_steps == 1:
-            last = batch_inds
-            rewards = self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env)
-            discounts = np.full((len(batch_inds), 1), self.gamma, dtype=np.float32)
-        else:
-            rewards, last, discounts = self._n_step_returns(batch_inds, env_indices, env)
+        rewards, last, discounts = self._n_step_returns(batch_inds, env_indices, env)  # n = 1: r_t, t, γ
         dones = self.dones[last, env_indices] * (1 - self.timeouts[last, env_indices])
-        fields = {
-            name: getattr(self, name)[last if name in NEXT_FIELDS else batch_inds, env_indices] for name in BELIEF_FIELDS
-        }
         return BeliefReplayBufferSamples(
             self._observation_batch(self.observations, batch_inds, env_indices, env),
             self.to_torch(self.actions[batch_inds, env_indices]),
             self._observation_batch(self.next_observations, last, env_indices, env),
             self.to_torch(dones.reshape(-1, 1)),
-            self.to_torch(np.asarray(rewards, dtype=np.float32)),
-            *(self.to_torch(fields[name]) for name in BELIEF_FIELDS),
-            self.to_torch(np.asarray(discounts, dtype=np.float32)),
+            self.to_torch(rewards.astype(np.float32)),
+            *(
+                self.to_torch(getattr(self, name)[last if name in NEXT_FIELDS else batch_inds, env_indices])
+                for name in BELIEF_FIELDS
+            ),
+            self.to_torch(discounts.astype(np.float32)),
         )
 
 

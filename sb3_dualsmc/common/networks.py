@@ -14,6 +14,7 @@ Each network is an ``nn.Module`` that knows nothing about SB3 or about how it is
 All state inputs go through :class:`StateNormalizer`, which maps a bounded state space to [-1, 1].
 """
 
+import copy
 import itertools
 import math
 from typing import Any
@@ -92,23 +93,23 @@ def reduced_precision_copy(module: nn.Module, dtype: th.dtype = th.bfloat16) -> 
     A frozen copy of ``module`` whose hidden layers hold ``dtype`` weights (every ``nn.Linear`` but the float32
     :class:`OutputLinear`, and every layer of a :class:`TwinCritic` but its last), for use inside a ``dtype`` autocast
     region: autocast then has no weight to cast at each call, which is most of its cost at small batches. Refresh it
-    from the float32 module with :func:`refresh_copy` after the module's weights change.
+    from the float32 module with :func:`refresh_copy` after the module's weights change. Made outside inference mode
+    (also when called inside it), so that it can be refreshed anywhere.
     """
-    import copy
-
-    clone = copy.deepcopy(module).requires_grad_(False)
-    for sub in clone.modules():
-        if isinstance(sub, nn.Linear) and not isinstance(sub, OutputLinear):
-            sub.to(dtype)
-        elif isinstance(sub, TwinCritic):
-            for param in [*sub.weights[:-1], *sub.biases[:-1]]:
-                param.data = param.data.to(dtype)
+    with th.inference_mode(False):
+        clone = copy.deepcopy(module).requires_grad_(False)
+        for sub in clone.modules():
+            if isinstance(sub, nn.Linear) and not isinstance(sub, OutputLinear):
+                sub.to(dtype)
+            elif isinstance(sub, TwinCritic):
+                for param in [*sub.weights[:-1], *sub.biases[:-1]]:
+                    param.data = param.data.to(dtype)
     return clone
 
 
 def refresh_copy(clone: nn.Module, module: nn.Module) -> None:
     """Copy ``module``'s parameters into ``clone`` (from :func:`reduced_precision_copy`), converting their dtype."""
-    with th.no_grad():
+    with th.inference_mode(False), th.no_grad():
         for target, source in zip(clone.parameters(), module.parameters(), strict=True):
             target.copy_(source)
 

@@ -890,8 +890,7 @@ class DualSMC(OffPolicyAlgorithm):
     # --- saving ------------------------------------------------------------------------------------------------
     def _excluded_save_params(self) -> list[str]:
         acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "_planner_copies"]
-        acting += ["_planner_copies_version"]
-        acting += ["last_plan", "last_summary", "last_belief_mean"]
+        acting += ["_planner_copies_version", "last_plan", "last_summary", "last_belief_mean"]
         return [*super()._excluded_save_params(), *acting]
 
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
@@ -908,7 +907,7 @@ class DualSMC(OffPolicyAlgorithm):
             merged = {**groups[0], "params": [i for group in groups for i in group["params"]]}
             params["policy.optimizer"] = {**optimizer, "param_groups": [merged]}
         super().set_parameters(params, exact_match=exact_match, device=device)
-        self._parameters_version = getattr(self, "_parameters_version", 0) + 1  # the planner's copies are stale
+        self._parameters_version += 1  # the planner's bf16 copies are stale
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts = ["policy", "policy.optimizer"]
