@@ -132,6 +132,8 @@ def main() -> None:
             if not hasattr(model, key):
                 raise ValueError(f"DualSMC has no attribute {key!r} to change")
             setattr(model, key, value)
+            if key == "learning_rate":
+                model._setup_lr_schedule()  # SB3 reads the rate from lr_schedule at every update
         if changes:
             record.setdefault("changes", []).append({"env_steps": int(model.num_timesteps), **changes})
             print(f"changed {changes}")

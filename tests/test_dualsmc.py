@@ -262,6 +262,8 @@ def test_an_env_without_a_state_space_or_with_discrete_actions_is_refused() -> N
         ({"planner_entropy_coef": -1.0}, "planner_entropy_coef"),
         ({"exploration_episodes": 1.5}, "exploration_episodes"),
         ({"n_steps": 0}, "n_steps"),
+        ({"discriminator_uniform_negatives": -1}, "discriminator_uniform_negatives"),
+        ({"state_space": spaces.Box(-np.inf, np.inf, (2,)), "discriminator_uniform_negatives": 4}, "bounded state space"),
         ({"policy_kwargs": {"net_arch": {"critc": [8]}}}, "net_arch"),
     ],
 )
@@ -481,3 +483,37 @@ def test_fourier_networks_choose_which_networks_read_the_fourier_features() -> N
     assert policy.observation_model.normalizer.feature_dim == policy.transition_model.normalizer.feature_dim == 2
     with pytest.raises(ValueError, match="fourier_networks"):
         tiny_model(policy_kwargs={**TINY["policy_kwargs"], "state_fourier_frequencies": 2, "fourier_networks": ["qnet"]})
+
+
+def test_uniform_negatives_add_states_drawn_over_the_whole_state_space_to_z_loss(monkeypatch) -> None:
+    """Z's loss gains a third term, −mean log(1 − Z(o, u)) over states u uniform on the state space's box."""
+    model = tiny_model(discriminator_negatives=4, discriminator_uniform_negatives=64, learning_starts=10)
+    model.learn(40)
+    z_model = model.policy.observation_model
+    scored: list[th.Tensor] = []
+    original = z_model.logits
+
+    def capture(features, states, frozen=False):
+        out = original(features, states, frozen)
+        if not frozen:
+            scored.append((states.detach().clone(), out.detach().clone()))
+        return out
+
+    monkeypatch.setattr(z_model, "logits", capture)
+    data = model.replay_buffer.sample(16)
+    logs: dict = {}
+    th.manual_seed(0)
+    with_uniform = model._filter_losses(data, logs)
+    states, logits = scored[-1]
+    assert states.shape == (16, 1 + 4 + 4 + 64, 2)  # true state, K subsample, proposals, uniform states
+    uniform = states[:, -64:].reshape(-1, 2)
+    low, high = th.as_tensor(model.state_space.low), th.as_tensor(model.state_space.high)
+    assert bool(((uniform >= low) & (uniform <= high)).all())
+    # spread over the whole building (x in [0, 2], y in [0, 1]) on both floors, not around the belief
+    assert uniform[:, 0].min() < 0.1 and uniform[:, 0].max() > 1.9
+    assert 0.4 < float((uniform[:, 1] > 0.5).float().mean()) < 0.6
+    model.discriminator_uniform_negatives = 0
+    th.manual_seed(0)
+    without = model._filter_losses(data, logs)
+    extra = -th.nn.functional.logsigmoid(-logits[:, -64:]).mean(-1).mean()
+    assert float((with_uniform - without).detach()) == pytest.approx(float(extra), rel=1e-4, abs=1e-6)

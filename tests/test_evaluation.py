@@ -1,5 +1,7 @@
 """The held-out evaluation protocol: seeds, success, steps, false targets and the filter RMSE."""
 
+from collections import Counter
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -49,6 +51,39 @@ def test_the_held_out_episodes_are_fixed_and_disjoint_from_training_seeds() -> N
     assert first.episode_lengths == again.episode_lengths  # the batch size does not change which episodes run
     other = evaluate_pomdp(ScriptedAgent(), ENV_ID, n_episodes=6, seed_offset=0)
     assert other.episode_lengths != first.episode_lengths
+
+
+class StepCountingAgent(ScriptedAgent):
+    """The scripted agent with a recurrent state: the steps each row has acted since its episode started."""
+
+    def __init__(self) -> None:
+        self.calls, self.starts, self.handed_over = 0, 0, []
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        self.calls += 1
+        counter = np.zeros(len(obs), dtype=int) if state is None else state.copy()
+        if state is not None:
+            self.handed_over += counter[episode_start].tolist()  # the steps of the episode that left the slot
+        counter[episode_start] = 0
+        self.starts += int(np.sum(episode_start))
+        action, _ = super().predict(obs)
+        return action, counter + 1
+
+
+def test_a_finished_episode_hands_its_slot_to_the_next_one_with_a_fresh_state() -> None:
+    agent = StepCountingAgent()
+    n, batch = 12, 5
+    result = evaluate_pomdp(agent, ENV_ID, n_episodes=n, batch_size=batch)
+    assert result.episode_successes == [lower_floor_start(HELD_OUT_SEED_OFFSET + i) for i in range(n)]
+    assert agent.starts == n  # each episode started exactly once, with episode_start = True
+    lengths = np.asarray(result.episode_lengths)
+    # a slot is handed over right after its episode's last step: its state then counts exactly that episode's steps
+    assert len(agent.handed_over) == n - batch
+    assert not Counter(agent.handed_over) - Counter(lengths.tolist())  # each is the length of an episode run
+    # slots are refilled, so the batch is not held until its longest episode ends: far fewer calls than
+    # ceil(n / batch) * 200 (= 600), at most the work spread over the slots plus the longest episode
+    assert agent.calls <= lengths.sum() / batch + lengths.max()
+    assert agent.calls < 3 * 200
 
 
 def test_a_dualsmc_model_is_evaluated_through_predict_with_its_belief_rmse() -> None:

@@ -106,7 +106,10 @@ def evaluate_pomdp(
     :param progress_bar: show a tqdm progress bar over episodes
     """
     make = (lambda: gym.make(env_id)) if isinstance(env_id, str) else env_id
-    lengths, successes, false_hits, returns = [], [], [], []
+    lengths = np.zeros(n_episodes, dtype=int)
+    successes = np.zeros(n_episodes, dtype=bool)
+    false_hits = np.zeros(n_episodes, dtype=bool)
+    returns = np.zeros(n_episodes)
     rmse_sum: list[float] = []
     rmse_count: list[int] = []
     has_belief = True
@@ -115,59 +118,66 @@ def evaluate_pomdp(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=n_episodes, desc="evaluating")
-    envs = [make() for _ in range(min(batch_size, n_episodes))]
+    n_slots = max(1, min(batch_size, n_episodes))
+    envs = [make() for _ in range(n_slots)]
+    # Each slot runs episodes one after another: when its episode ends, the next unstarted one (in seed order) takes
+    # its place with episode_start = True, so that every predict call acts for a full batch of running episodes.
+    episode = np.full(n_slots, -1)  # the episode each slot runs (-1: none left)
+    obs_list: list[np.ndarray] = []
+    true_states: list[np.ndarray | None] = []
+    next_episode = 0
     try:
-        for start in range(0, n_episodes, len(envs)):
-            n = min(len(envs), n_episodes - start)
-            obs_list, true_states = [], []
-            for i in range(n):
-                obs, info = envs[i].reset(seed=seed_offset + start + i)
-                obs_list.append(obs)
-                true_states.append(info.get("state"))
-            obs = np.stack(obs_list)
-            true_state = np.stack(true_states) if all(s is not None for s in true_states) else None
-            active = np.ones(n, dtype=bool)
-            length = np.zeros(n, dtype=int)
-            success = np.zeros(n, dtype=bool)
-            false_hit = np.zeros(n, dtype=bool)
-            ret = np.zeros(n)
-            state, episode_start = None, np.ones(n, dtype=bool)
-            while active.any():
-                actions, state = model.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
-                episode_start = np.zeros(n, dtype=bool)
-                means = getattr(model, "last_belief_mean", None)
-                has_belief = has_belief and means is not None and true_state is not None
-                for i in np.flatnonzero(active):
-                    if has_belief:
-                        t = length[i]
-                        while len(rmse_sum) <= t:
-                            rmse_sum.append(0.0)
-                            rmse_count.append(0)
-                        rmse_sum[t] += float(np.linalg.norm(means[i] - true_state[i]))
-                        rmse_count[t] += 1
-                    o, r, terminated, truncated, info = envs[i].step(actions[i])
-                    obs[i] = o
-                    if true_state is not None and "state" in info:
-                        true_state[i] = info["state"]
-                    length[i] += 1
-                    ret[i] += r
-                    false_hit[i] |= r <= -100
-                    success[i] |= bool(info.get("is_success", False))
-                    if terminated or truncated:
-                        active[i] = False
-                        if bar is not None:
-                            bar.update(1)
-            lengths += length.tolist()
-            successes += success.tolist()
-            false_hits += false_hit.tolist()
-            returns += ret.tolist()
+        for i in range(n_slots):
+            obs, info = envs[i].reset(seed=seed_offset + next_episode)
+            episode[i] = next_episode
+            next_episode += 1
+            obs_list.append(obs)
+            true_states.append(info.get("state"))
+        obs = np.stack(obs_list)
+        true_state = np.stack(true_states) if all(s is not None for s in true_states) else None
+        state, episode_start = None, np.ones(n_slots, dtype=bool)
+        while (episode >= 0).any():
+            actions, state = model.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
+            episode_start = np.zeros(n_slots, dtype=bool)
+            means = getattr(model, "last_belief_mean", None)
+            has_belief = has_belief and means is not None and true_state is not None
+            for i in np.flatnonzero(episode >= 0):
+                e = episode[i]
+                if has_belief:
+                    t = lengths[e]
+                    while len(rmse_sum) <= t:
+                        rmse_sum.append(0.0)
+                        rmse_count.append(0)
+                    rmse_sum[t] += float(np.linalg.norm(means[i] - true_state[i]))
+                    rmse_count[t] += 1
+                o, r, terminated, truncated, info = envs[i].step(actions[i])
+                obs[i] = o
+                if true_state is not None:
+                    if "state" not in info:
+                        raise KeyError("the environment's step() info has no 'state' although reset() gave one")
+                    true_state[i] = info["state"]
+                lengths[e] += 1
+                returns[e] += r
+                false_hits[e] |= r <= -100
+                successes[e] |= bool(info.get("is_success", False))
+                if terminated or truncated:
+                    if bar is not None:
+                        bar.update(1)
+                    if next_episode < n_episodes:
+                        obs[i], info = envs[i].reset(seed=seed_offset + next_episode)
+                        if true_state is not None:
+                            true_state[i] = info["state"]
+                        episode[i] = next_episode
+                        episode_start[i] = True
+                        next_episode += 1
+                    else:
+                        episode[i] = -1  # idle: still in the batch, its actions ignored
     finally:
         for env in envs:
             env.close()
         if bar is not None:
             bar.close()
-    successes_arr = np.asarray(successes)
-    lengths_arr = np.asarray(lengths)
+    successes_arr, lengths_arr = successes, lengths
     rmse = [s / c for s, c in zip(rmse_sum, rmse_count, strict=True)] if has_belief and rmse_count else None
     return EvaluationResult(
         n_episodes=n_episodes,

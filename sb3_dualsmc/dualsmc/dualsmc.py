@@ -117,6 +117,11 @@ class DualSMC(OffPolicyAlgorithm):
     :param discriminator_negatives: how many of the filter's K particles, and how many proposals, each transition
         contributes to Z's loss as negatives (None: all K and K proposals, as the paper). A uniform subsample without
         replacement keeps the loss unbiased and makes the update much cheaper.
+    :param discriminator_uniform_negatives: states drawn uniformly from the (bounded) state space that each transition
+        adds to Z's loss as a third set of negatives (0: none, the paper). The paper's negatives (the filter's and the
+        proposer's particles) follow the filter, so Z learns p(s | o) against a moving reference and can score states
+        that the filter never visits (e.g. the mirror floor) arbitrarily; a fixed uniform reference makes Z's optimum
+        a monotone function of p(s | o) / u(s) wherever the others are absent.
     :param mixed_precision: run the discriminator's large batch (B × (1 + 2 × negatives) rows), and the planner when
         it plans for several envs at once (n_envs × N × M ≥ 256 rows), under bfloat16 autocast; every network's
         output layer stays float32. ``"auto"``: on CUDA with bf16 support, and on CPUs with AMX (where it is 2-3×
@@ -183,6 +188,7 @@ class DualSMC(OffPolicyAlgorithm):
         planner: str = "dualsmc",
         filter_type: str = "particle",
         discriminator_negatives: int | None = None,
+        discriminator_uniform_negatives: int = 0,
         mixed_precision: bool | str = "auto",
         full_observation: bool = False,
         planner_entropy_coef: str | float = "auto",
@@ -242,6 +248,7 @@ class DualSMC(OffPolicyAlgorithm):
         self.planner_type = planner
         self.filter_type = filter_type
         self.discriminator_negatives = discriminator_negatives
+        self.discriminator_uniform_negatives = discriminator_uniform_negatives
         self.mixed_precision = mixed_precision
         self.full_observation = full_observation
         self.planner_entropy_coef = planner_entropy_coef
@@ -306,6 +313,14 @@ class DualSMC(OffPolicyAlgorithm):
         if negatives is not None and not (isinstance(negatives, int | np.integer) and 1 <= negatives <= self.n_particles):
             raise ValueError(
                 f"discriminator_negatives must be None or an integer in [1, K={self.n_particles}], got {negatives!r}"
+            )
+        uniform = self.discriminator_uniform_negatives
+        if not (isinstance(uniform, int | np.integer) and uniform >= 0):
+            raise ValueError(f"discriminator_uniform_negatives must be an integer >= 0, got {uniform!r}")
+        if uniform > 0 and not self.state_space.is_bounded():
+            raise ValueError(
+                "discriminator_uniform_negatives needs a bounded state space to draw uniform states from, got "
+                f"{self.state_space!r}"
             )
         if self.proposer_loss not in PROPOSER_LOSSES:
             raise ValueError(f"proposer_loss must be one of {PROPOSER_LOSSES}, got {self.proposer_loss!r}")
@@ -673,13 +688,20 @@ class DualSMC(OffPolicyAlgorithm):
             if proposer is not None:
                 proposals = proposer(data.observations, n_k, image_feature=image_feature)
                 candidates.append(proposals.detach())
+            n_u = self.discriminator_uniform_negatives
+            if n_u > 0:  # a fixed reference: states uniform over the state space's box
+                low = th.as_tensor(self.state_space.low, device=self.device)
+                high = th.as_tensor(self.state_space.high, device=self.device)
+                candidates.append(low + (high - low) * th.rand(particles.shape[0], n_u, low.shape[0], device=self.device))
             logits = z_model.logits(features, th.cat(candidates, dim=1)).float()
             if proposer is not None and self.proposer_loss == "adversarial":  # scored by Z, parameters frozen
                 fooled = z_model.logits(features.detach(), proposals, frozen=True).float()
         real, fake_filter = logits[:, 0], logits[:, 1 : 1 + n_k]
         z_loss = -(F.logsigmoid(real) + F.logsigmoid(-fake_filter).mean(-1))
+        if n_u > 0:
+            z_loss = z_loss - F.logsigmoid(-logits[:, logits.shape[1] - n_u :]).mean(-1)
         if proposer is not None:
-            z_loss = z_loss - F.logsigmoid(-logits[:, 1 + n_k :]).mean(-1)
+            z_loss = z_loss - F.logsigmoid(-logits[:, 1 + n_k : 1 + 2 * n_k]).mean(-1)
             normalize = self.policy.normalizer
             if self.proposer_loss == "adversarial":
                 proposer_loss = -F.logsigmoid(fooled).mean()  # non-saturating generator loss
