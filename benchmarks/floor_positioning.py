@@ -1,16 +1,19 @@
 """
 Train DualSMC on FloorPositioning-v0 with the paper's hyperparameters (zoo_configs/dualsmc.yml, column A), in
-resumable chunks, evaluating on held-out episodes along the way. ``--env LightDark3D-v0`` (column B) or any domain
+resumable chunks, evaluating on validation episodes along the way. ``--env LightDark3D-v0`` (column B) or any domain
 with a dualsmc.yml entry trains that one instead (policy and hyperparameters from its entry).
 
     python benchmarks/floor_positioning.py --run-dir /work/runs/floor_seed0 --seed 0 --total-steps 1000000 \
         [--chunk 10000] [--eval-episodes 50] [--final-episodes 1000] [--kwargs '{"discriminator_negatives": 16}']
 
 Every chunk it saves the model and the replay buffer into ``--run-dir`` (and ``best_model.zip``, the model with the best
-held-out success so far) and appends a point to the learning curve
-(env steps, episodes, training wall-clock, held-out success and steps, filter RMSE). Run the same command again to
-resume: it loads the checkpoint and continues the same curve. The curve is also written to ``--out`` (JSON) and
-plotted (PNG) beside it, with one held-out episode drawn like the paper's qualitative figure (``*_episode.png``).
+curve success so far) and appends a point to the learning curve (env steps, episodes, training wall-clock, success and
+steps, filter RMSE on ``--eval-episodes`` episodes). The curve's episodes are validation episodes (seeds from
+``VALIDATION_SEED_OFFSET``, disjoint from the 1,000 held-out test episodes), so choosing ``best_model.zip`` by them
+does not inflate its held-out figures; runs started before this (whose record has no ``curve_seed_offset``) keep the
+first held-out episodes they were started with. Run the same command again to resume: it loads the checkpoint and
+continues the same curve. The curve is also written to ``--out`` (JSON) and plotted (PNG) beside it, with one held-out
+episode drawn like the paper's qualitative figure (``*_episode.png``).
 At ``--total-steps`` it evaluates on ``--final-episodes`` held-out episodes.
 """
 
@@ -104,7 +107,7 @@ def main() -> None:
     from stable_baselines3.common.env_util import make_vec_env
 
     from sb3_dualsmc import DualSMC, zoo
-    from sb3_dualsmc.common.evaluation import evaluate_pomdp
+    from sb3_dualsmc.common.evaluation import HELD_OUT_SEED_OFFSET, VALIDATION_SEED_OFFSET, evaluate_pomdp
 
     wrapper = FullyObserved if args.full_observation else None
 
@@ -134,6 +137,8 @@ def main() -> None:
             setattr(model, key, value)
             if key == "learning_rate":
                 model._setup_lr_schedule()  # SB3 reads the rate from lr_schedule at every update
+            if key in ("proposer_decay", "resample_threshold"):
+                setattr(model.particle_filter, key, value)  # the filter was built from the loaded value
         if changes:
             record.setdefault("changes", []).append({"env_steps": int(model.num_timesteps), **changes})
             print(f"changed {changes}")
@@ -143,6 +148,8 @@ def main() -> None:
         policy = zoo.config_entry(zoo.ALGO, args.env, ROOT / "zoo_configs")["policy"]
         model = DualSMC(policy, env, seed=args.seed, verbose=0, **kwargs)
         record = {"env": args.env, "seed": args.seed, "hyperparameters": hyperparameters, "curve": []}
+        record["curve_seed_offset"] = VALIDATION_SEED_OFFSET
+    curve_seeds = record.get("curve_seed_offset", HELD_OUT_SEED_OFFSET)
     train_seconds = record["curve"][-1]["train_seconds"] if record["curve"] else 0.0
 
     while model.num_timesteps < args.total_steps:
@@ -151,7 +158,7 @@ def main() -> None:
         model.learn(steps, reset_num_timesteps=False, log_interval=10**9)
         chunk_seconds = time.perf_counter() - start
         train_seconds += chunk_seconds
-        result = evaluate_pomdp(model, make_env, n_episodes=args.eval_episodes)
+        result = evaluate_pomdp(model, make_env, n_episodes=args.eval_episodes, seed_offset=curve_seeds)
         point = {
             "env_steps": int(model.num_timesteps),
             "episodes": int(model._episode_num),
@@ -164,7 +171,7 @@ def main() -> None:
         }
         record["curve"].append(point)
         if point["success_rate"] >= max(p["success_rate"] for p in record["curve"]):
-            model.save(run_dir / "best_model.zip")  # the best by held-out success so far (the zoo's best_model.zip)
+            model.save(run_dir / "best_model.zip")  # the best by curve success so far (the zoo's best_model.zip)
         model.save(ckpt)
         model.save_replay_buffer(buffer_path)
         curve_path.write_text(json.dumps(record, indent=1))

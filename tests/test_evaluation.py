@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sb3_dualsmc import DualSMC
-from sb3_dualsmc.common.evaluation import HELD_OUT_SEED_OFFSET, evaluate_pomdp
+from sb3_dualsmc.common.evaluation import HELD_OUT_SEED_OFFSET, VALIDATION_SEED_OFFSET, evaluate_pomdp
 
 ENV_ID = "FloorPositioning-v0"
 
@@ -51,6 +51,10 @@ def test_the_held_out_episodes_are_fixed_and_disjoint_from_training_seeds() -> N
     assert first.episode_lengths == again.episode_lengths  # the batch size does not change which episodes run
     other = evaluate_pomdp(ScriptedAgent(), ENV_ID, n_episodes=6, seed_offset=0)
     assert other.episode_lengths != first.episode_lengths
+    # validation episodes (for choosing a checkpoint) are a third, disjoint set
+    assert VALIDATION_SEED_OFFSET - HELD_OUT_SEED_OFFSET >= 1_000_000
+    validation = evaluate_pomdp(ScriptedAgent(), ENV_ID, n_episodes=6, seed_offset=VALIDATION_SEED_OFFSET)
+    assert validation.episode_lengths != first.episode_lengths
 
 
 class StepCountingAgent(ScriptedAgent):

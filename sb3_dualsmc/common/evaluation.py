@@ -18,6 +18,9 @@ import numpy as np
 
 #: Held-out episodes use seeds HELD_OUT_SEED_OFFSET + i; training seeds are small integers, far below it.
 HELD_OUT_SEED_OFFSET = 10_000_000
+#: Validation episodes (choosing among checkpoints) use seeds VALIDATION_SEED_OFFSET + i, disjoint from both: a
+#: checkpoint chosen on them is then measured on held-out episodes it was not chosen on.
+VALIDATION_SEED_OFFSET = 20_000_000
 
 
 @dataclass
