@@ -44,6 +44,10 @@ def main() -> None:
     path = run_dir / f"{args.env}.zip"
     model.save(path)
     config = zoo.config_entry(zoo.ALGO, args.env, ROOT / "zoo_configs")
+    record = json.loads(Path(args.results).read_text()) if args.results else {}
+    changes = record.get("changes", [])  # attributes the run changed on resume (floor_positioning.py --change-on-resume)
+    for change in changes:
+        config.update({k: v for k, v in change.items() if k != "env_steps"})
     (run_dir / args.env / "config.yml").write_text(yaml.dump(dict(sorted(config.items()))))
     lines = [
         f"# DualSMC on {args.env}",
@@ -51,8 +55,10 @@ def main() -> None:
         f"Trained with `benchmarks/floor_positioning.py` for {model.num_timesteps} env steps (zoo_configs/dualsmc.yml).",
     ]
     if args.results:
-        record = json.loads(Path(args.results).read_text())
         lines.append(f"Hyperparameters: `{json.dumps(record['hyperparameters'])}`, seed {record['seed']}.")
+        for change in changes:
+            changed = {k: v for k, v in change.items() if k != "env_steps"}
+            lines.append(f"Changed on resume at {change['env_steps']} env steps: `{json.dumps(changed)}`.")
         final = record.get("final")
         if final:
             for mode in ("stochastic", "deterministic"):

@@ -18,6 +18,7 @@ policy: MlpPolicy
 policy_kwargs: dict(state_fourier_frequencies=5, fourier_networks=('transition_model',
   'critic', 'actor'))
 proposer_fraction: 0.3
+proposer_loss: density
 resample_every: 8
 target_entropy: 0.0
 tau: 0.005
