@@ -86,26 +86,22 @@ def mirror_test(model, n_states: int = 2000, steps: int = 8, seed: int = 0) -> d
     with th.inference_mode():
         x = np.stack([rng.uniform(0.1, 1.9, n_states), rng.uniform(0.12, 0.38, n_states)], 1).astype(np.float32)
         hidden = z_model.initial_hidden(n_states, model.device)
-        total = np.zeros(n_states)
+        gaps, upper = [], None
         for t in range(steps):
             obs = FloorPositioningEnv.observe(x) + rng.normal(0, 0.01, (n_states, 4)).astype(np.float32)
             obs_t = th.as_tensor(obs, device=model.device)
             features, hidden = z_model.encode(obs_t, hidden)
             pair = th.as_tensor(np.stack([x, x + shift], 1), device=model.device)
             log_z = th.nn.functional.logsigmoid(z_model.logits(features, pair)).cpu().numpy()
-            gap = log_z[:, 0] - log_z[:, 1]
-            total += gap
-            if t == 0:
-                first_gap = float(np.abs(gap).mean())
-                upper = None
-                if proposer is not None:
-                    upper = (proposer(obs_t, 100)[..., 1] > 0.5).float().mean(1).cpu().numpy()
+            gaps.append(log_z[:, 0] - log_z[:, 1])
+            if t == 0 and proposer is not None:  # P's share of upper-floor proposals for the first observations
+                upper = (proposer(obs_t, 100)[..., 1] > 0.5).float().mean(1).cpu().numpy()
             action = rng.uniform(-1, 1, (n_states, 2)).astype(np.float32)
             x = FloorPositioningEnv.move(x, action)
             x[:, 1] = np.clip(x[:, 1], 0.11, 0.39)
     return {
-        "log_z_gap": round(first_gap, 3),
-        "accumulated_gap_over_4": round(float((np.abs(total) > 4).mean()), 3),
+        "log_z_gap": round(float(np.abs(gaps[0]).mean()), 3),
+        "accumulated_gap_over_4": round(float((np.abs(np.sum(gaps, axis=0)) > 4).mean()), 3),
         "proposer_one_floor": None if upper is None else round(float(((upper < 0.1) | (upper > 0.9)).mean()), 3),
     }
 

@@ -135,11 +135,10 @@ def main() -> None:
             if not hasattr(model, key):
                 raise ValueError(f"DualSMC has no attribute {key!r} to change")
             setattr(model, key, value)
-            if key == "learning_rate":
-                model._setup_lr_schedule()  # SB3 reads the rate from lr_schedule at every update
-            if key in ("proposer_decay", "resample_threshold"):
-                setattr(model.particle_filter, key, value)  # the filter was built from the loaded value
         if changes:
+            # the learning-rate schedule, the filter and the planner were built from the loaded values
+            model._setup_lr_schedule()
+            model._setup_acting()
             record.setdefault("changes", []).append({"env_steps": int(model.num_timesteps), **changes})
             print(f"changed {changes}")
     else:

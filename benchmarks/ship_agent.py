@@ -45,9 +45,10 @@ def main() -> None:
     model.save(path)
     config = zoo.config_entry(zoo.ALGO, args.env, ROOT / "zoo_configs")
     record = json.loads(Path(args.results).read_text()) if args.results else {}
-    changes = record.get("changes", [])  # attributes the run changed on resume (floor_positioning.py --change-on-resume)
-    for change in changes:
-        config.update({k: v for k, v in change.items() if k != "env_steps"})
+    # attributes the run changed on resume (floor_positioning.py --change-on-resume), by the step they were changed at
+    changes = {c["env_steps"]: {k: v for k, v in c.items() if k != "env_steps"} for c in record.get("changes", [])}
+    for changed in changes.values():
+        config.update(changed)
     (run_dir / args.env / "config.yml").write_text(yaml.dump(dict(sorted(config.items()))))
     lines = [
         f"# DualSMC on {args.env}",
@@ -56,9 +57,8 @@ def main() -> None:
     ]
     if args.results:
         lines.append(f"Hyperparameters: `{json.dumps(record['hyperparameters'])}`, seed {record['seed']}.")
-        for change in changes:
-            changed = {k: v for k, v in change.items() if k != "env_steps"}
-            lines.append(f"Changed on resume at {change['env_steps']} env steps: `{json.dumps(changed)}`.")
+        for steps, changed in changes.items():
+            lines.append(f"Changed on resume at {steps} env steps: `{json.dumps(changed)}`.")
         final = record.get("final")
         if final:
             for mode in ("stochastic", "deterministic"):

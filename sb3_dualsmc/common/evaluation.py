@@ -180,17 +180,16 @@ def evaluate_pomdp(
             env.close()
         if bar is not None:
             bar.close()
-    successes_arr, lengths_arr = successes, lengths
     rmse = [s / c for s, c in zip(rmse_sum, rmse_count, strict=True)] if has_belief and rmse_count else None
     return EvaluationResult(
         n_episodes=n_episodes,
-        success_rate=float(successes_arr.mean()),
-        mean_steps=float(lengths_arr[successes_arr].mean()) if successes_arr.any() else float("nan"),
+        success_rate=float(successes.mean()),
+        mean_steps=float(lengths[successes].mean()) if successes.any() else float("nan"),
         false_target_rate=float(np.mean(false_hits)),
         mean_return=float(np.mean(returns)),
         deterministic=deterministic,
         rmse_per_step=rmse,
         mean_rmse=float(sum(rmse_sum) / sum(rmse_count)) if rmse else None,
-        episode_lengths=lengths_arr.tolist(),
-        episode_successes=successes_arr.tolist(),
+        episode_lengths=lengths.tolist(),
+        episode_successes=successes.tolist(),
     )

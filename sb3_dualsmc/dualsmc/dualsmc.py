@@ -363,6 +363,36 @@ class DualSMC(OffPolicyAlgorithm):
             policy_kwargs["use_lstm_filter"] = True
         self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **policy_kwargs)
         self.policy = self.policy.to(self.device)
+        self._setup_acting()
+        model = self.policy.observation_model
+        lstm_shape = (model.lstm_layers, model.lstm_hidden_size)
+        state_dim = self.state_space.shape[0]
+        if self.replay_buffer is None:
+            buffer_class = BeliefDictReplayBuffer if isinstance(self.observation_space, spaces.Dict) else BeliefReplayBuffer
+            self.replay_buffer = buffer_class(
+                self.buffer_size,
+                self.observation_space,
+                self.action_space,
+                device=self.device,
+                n_envs=self.n_envs,
+                state_dim=state_dim,
+                n_particles=self.particle_filter.n_particles,
+                top_m=self.top_m,
+                lstm_shape=lstm_shape,
+                n_steps=self.n_steps,
+                gamma=self.gamma,
+                **self.replay_buffer_kwargs,
+            )
+        self._convert_train_freq()
+        self._setup_entropy()
+        self._autocast_dtype = th.bfloat16 if self._use_mixed_precision() else None
+
+    def _setup_acting(self) -> None:
+        """
+        Build the filter (Algorithm 1) and the planner (Algorithm 2) from the hyperparameters and the policy's networks.
+        Neither holds learned state, so calling it again after changing a hyperparameter (e.g. ``proposer_decay`` on a
+        loaded model) applies the change.
+        """
         model = self.policy.observation_model
         lstm_shape = (model.lstm_layers, model.lstm_hidden_size)
         state_dim = self.state_space.shape[0]
@@ -385,26 +415,7 @@ class DualSMC(OffPolicyAlgorithm):
                 resample_threshold=self.resample_threshold,
                 proposer_decay=self.proposer_decay,
             )
-        if self.replay_buffer is None:
-            buffer_class = BeliefDictReplayBuffer if isinstance(self.observation_space, spaces.Dict) else BeliefReplayBuffer
-            self.replay_buffer = buffer_class(
-                self.buffer_size,
-                self.observation_space,
-                self.action_space,
-                device=self.device,
-                n_envs=self.n_envs,
-                state_dim=state_dim,
-                n_particles=self.particle_filter.n_particles,
-                top_m=self.top_m,
-                lstm_shape=lstm_shape,
-                n_steps=self.n_steps,
-                gamma=self.gamma,
-                **self.replay_buffer_kwargs,
-            )
-        self._convert_train_freq()
         self.planner = SMCPlanner(self.n_trajectories, self.planning_horizon, self.planner_resample_every, self.resampling)
-        self._setup_entropy()
-        self._autocast_dtype = th.bfloat16 if self._use_mixed_precision() else None
 
     def _use_mixed_precision(self) -> bool:
         if self.mixed_precision != "auto":
@@ -690,8 +701,7 @@ class DualSMC(OffPolicyAlgorithm):
                 candidates.append(proposals.detach())
             n_u = self.discriminator_uniform_negatives
             if n_u > 0:  # a fixed reference: states uniform over the state space's box
-                low = th.as_tensor(self.state_space.low, device=self.device)
-                high = th.as_tensor(self.state_space.high, device=self.device)
+                low, high = self.policy.normalizer.low, self.policy.normalizer.high
                 candidates.append(low + (high - low) * th.rand(particles.shape[0], n_u, low.shape[0], device=self.device))
             logits = z_model.logits(features, th.cat(candidates, dim=1)).float()
             if proposer is not None and self.proposer_loss == "adversarial":  # scored by Z, parameters frozen
@@ -699,7 +709,7 @@ class DualSMC(OffPolicyAlgorithm):
         real, fake_filter = logits[:, 0], logits[:, 1 : 1 + n_k]
         z_loss = -(F.logsigmoid(real) + F.logsigmoid(-fake_filter).mean(-1))
         if n_u > 0:
-            z_loss = z_loss - F.logsigmoid(-logits[:, logits.shape[1] - n_u :]).mean(-1)
+            z_loss = z_loss - F.logsigmoid(-logits[:, -n_u:]).mean(-1)
         if proposer is not None:
             z_loss = z_loss - F.logsigmoid(-logits[:, 1 + n_k : 1 + 2 * n_k]).mean(-1)
             normalize = self.policy.normalizer
