@@ -4,7 +4,7 @@ resumable chunks, evaluating on validation episodes along the way. ``--env Light
 with a dualsmc.yml entry trains that one instead (policy and hyperparameters from its entry).
 
     python benchmarks/floor_positioning.py --run-dir /work/runs/floor_seed0 --seed 0 --total-steps 1000000 \
-        [--chunk 10000] [--eval-episodes 50] [--final-episodes 1000] [--kwargs '{"discriminator_negatives": 16}']
+        [--chunk 10000] [--eval-episodes 50] [--final-episodes 1000] [--n-envs 1] [--kwargs '{"discriminator_negatives": 16}']
 
 Every chunk it saves the model and the replay buffer into ``--run-dir`` (and ``best_model.zip``, the model with the best
 curve success so far) and appends a point to the learning curve (env steps, episodes, training wall-clock, success and
@@ -90,6 +90,9 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=50)
     parser.add_argument("--final-episodes", type=int, default=1000)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument(
+        "--n-envs", type=int, default=1, help="envs acted for in one batch (one gradient update per env step, as with one)"
+    )
     parser.add_argument("--full-observation", action="store_true", help="observe the true state (FullyObserved)")
     parser.add_argument("--kwargs", default="{}", help="DualSMC arguments overriding the zoo config, as JSON")
     parser.add_argument(
@@ -123,9 +126,12 @@ def main() -> None:
     hyperparameters = {**load_hyperparameters(args.env), **json.loads(args.kwargs)}
     if args.full_observation:
         hyperparameters["full_observation"] = True
+    if args.n_envs > 1:
+        hyperparameters["gradient_steps"] = -1  # one update per env step: the update-to-data ratio of one env
 
     if ckpt.exists():
-        env = make_vec_env(args.env, n_envs=1, seed=args.seed + model_resumes(run_dir), wrapper_class=wrapper)
+        n_envs = int(json.loads(curve_path.read_text()).get("n_envs", 1))
+        env = make_vec_env(args.env, n_envs=n_envs, seed=args.seed + model_resumes(run_dir), wrapper_class=wrapper)
         model = DualSMC.load(ckpt, env=env)
         model.load_replay_buffer(buffer_path)
         record = json.loads(curve_path.read_text())
@@ -142,11 +148,11 @@ def main() -> None:
             record.setdefault("changes", []).append({"env_steps": int(model.num_timesteps), **changes})
             print(f"changed {changes}")
     else:
-        env = make_vec_env(args.env, n_envs=1, seed=args.seed, wrapper_class=wrapper)
+        env = make_vec_env(args.env, n_envs=args.n_envs, seed=args.seed, wrapper_class=wrapper)
         kwargs = zoo.constructor_kwargs(hyperparameters, env.action_space.shape[0])
         policy = zoo.config_entry(zoo.ALGO, args.env, ROOT / "zoo_configs")["policy"]
         model = DualSMC(policy, env, seed=args.seed, verbose=0, **kwargs)
-        record = {"env": args.env, "seed": args.seed, "hyperparameters": hyperparameters, "curve": []}
+        record = {"env": args.env, "seed": args.seed, "hyperparameters": hyperparameters, "curve": [], "n_envs": args.n_envs}
         record["curve_seed_offset"] = VALIDATION_SEED_OFFSET
     curve_seeds = record.get("curve_seed_offset", HELD_OUT_SEED_OFFSET)
     train_seconds = record["curve"][-1]["train_seconds"] if record["curve"] else 0.0

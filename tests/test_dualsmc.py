@@ -262,6 +262,7 @@ def test_an_env_without_a_state_space_or_with_discrete_actions_is_refused() -> N
         ({"planner_entropy_coef": -1.0}, "planner_entropy_coef"),
         ({"exploration_episodes": 1.5}, "exploration_episodes"),
         ({"n_steps": 0}, "n_steps"),
+        ({"parallel_update": "yes"}, "parallel_update"),
         ({"discriminator_uniform_negatives": -1}, "discriminator_uniform_negatives"),
         ({"state_space": spaces.Box(-np.inf, np.inf, (2,)), "discriminator_uniform_negatives": 4}, "bounded state space"),
         ({"policy_kwargs": {"net_arch": {"critc": [8]}}}, "net_arch"),
@@ -299,6 +300,73 @@ def test_one_gradient_step_trains_every_network_and_polyak_averages_the_target()
     pairs = zip(policy.critic_target.parameters(), target_before, policy.critic.parameters(), strict=True)
     for p_new, p_target, p_critic in pairs:
         th.testing.assert_close(p_new, (1 - tau) * p_target + tau * p_critic)
+
+
+def test_the_proposers_loss_trains_the_proposer_only_and_z_s_loss_z_only() -> None:
+    """P's loss is scored by Z (eq. 2) but its gradient reaches P's parameters alone; Z's loss never reaches P."""
+    model = tiny_model(learning_starts=40)
+    model.learn(41)
+    policy = model.policy
+    z_term, p_term = model._filter_losses(model.replay_buffer.sample(16), {})
+    assert p_term.parameters is not None and {id(p) for p in p_term.parameters} == {
+        id(p) for p in policy.proposer.parameters()
+    }
+    policy.zero_grad(set_to_none=True)
+    from sb3_dualsmc.dualsmc.dualsmc import _backward
+
+    _backward(p_term)
+    assert all(p.grad is not None for p in policy.proposer.parameters())
+    assert all(p.grad is None for p in policy.observation_model.parameters())
+    policy.zero_grad(set_to_none=True)
+    _backward(z_term)
+    assert all(p.grad is None for p in policy.proposer.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.observation_model.parameters())
+
+
+def test_the_parallel_update_is_the_same_update_as_on_one_thread() -> None:
+    """Z's loss on the calling thread and the others on a worker give exactly the one-thread parameters."""
+    threads = th.get_num_threads()
+    th.set_num_threads(1)  # the same kernels in both modes, so that the comparison can be exact
+    try:
+        models = []
+        for parallel in (False, True):
+            model = tiny_model(learning_starts=30, parallel_update=parallel, seed=3)
+            model.learn(60)
+            models.append(model)
+        assert models[1]._update_pool is not None and models[0]._update_pool is None
+        for serial, parallel in zip(models[0].policy.parameters(), models[1].policy.parameters(), strict=True):
+            assert th.equal(serial, parallel)
+        assert (
+            models[0].logger.name_to_value["train/observation_loss"]
+            == models[1].logger.name_to_value["train/observation_loss"]
+        )
+    finally:
+        th.set_num_threads(threads)
+
+
+def test_learn_shares_the_torch_threads_out_with_the_parallel_update_and_restores_them() -> None:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    seen: list[int] = []
+
+    class Threads(BaseCallback):
+        def _on_step(self) -> bool:
+            seen.append(th.get_num_threads())
+            return True
+
+    threads = th.get_num_threads()
+    th.set_num_threads(4)
+    try:
+        tiny_model(short_episodes(n_envs=2), learning_starts=10, parallel_update="auto").learn(20, callback=Threads())
+        assert set(seen) == {2} and th.get_num_threads() == 4
+        seen.clear()
+        tiny_model(learning_starts=10, parallel_update="auto").learn(20, callback=Threads())  # one env: serial
+        assert set(seen) == {4} and th.get_num_threads() == 4
+        th.set_num_threads(1)
+        assert tiny_model(short_episodes(n_envs=2), parallel_update="auto")._parallel_threads() is None  # one thread
+        assert tiny_model(parallel_update=True)._parallel_threads() == 1
+    finally:
+        th.set_num_threads(threads)
 
 
 def test_full_observation_plans_on_the_true_state_and_trains_no_filter() -> None:
@@ -493,17 +561,16 @@ def test_uniform_negatives_add_states_drawn_over_the_whole_state_space_to_z_loss
     scored: list[th.Tensor] = []
     original = z_model.logits
 
-    def capture(features, states, frozen=False):
-        out = original(features, states, frozen)
-        if not frozen:
-            scored.append((states.detach().clone(), out.detach().clone()))
+    def capture(features, states):
+        out = original(features, states)
+        scored.append((states.detach().clone(), out.detach().clone()))
         return out
 
     monkeypatch.setattr(z_model, "logits", capture)
     data = model.replay_buffer.sample(16)
     logs: dict = {}
     th.manual_seed(0)
-    with_uniform = model._filter_losses(data, logs)
+    with_uniform = model._filter_losses(data, logs)[0].compute()  # Z's loss
     states, logits = scored[-1]
     assert states.shape == (16, 1 + 4 + 4 + 64, 2)  # true state, K subsample, proposals, uniform states
     uniform = states[:, -64:].reshape(-1, 2)
@@ -514,6 +581,6 @@ def test_uniform_negatives_add_states_drawn_over_the_whole_state_space_to_z_loss
     assert 0.4 < float((uniform[:, 1] > 0.5).float().mean()) < 0.6
     model.discriminator_uniform_negatives = 0
     th.manual_seed(0)
-    without = model._filter_losses(data, logs)
+    without = model._filter_losses(data, logs)[0].compute()
     extra = -th.nn.functional.logsigmoid(-logits[:, -64:]).mean(-1).mean()
     assert float((with_uniform - without).detach()) == pytest.approx(float(extra), rel=1e-4, abs=1e-6)

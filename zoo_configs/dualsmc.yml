@@ -64,6 +64,8 @@ ModifiedReacher-v0:
   learning_starts: 1000    # 20 episodes of random actions
   train_freq: 1
   gradient_steps: 1
+  # An unbiased subsample of 16 + 16 of the K + K negatives in Z's loss (speed, as for the floor: docs/results.md).
+  discriminator_negatives: 16
 
 # Column B: 3-D light-dark (LightDark3D-v0, Dict observation: 64x64 image + velocity and orientation). The paper
 # trains for 2,000 episodes of at most 200 steps (n_timesteps = 400,000, an upper bound). Network sizes from the

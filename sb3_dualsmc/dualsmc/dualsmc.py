@@ -1,8 +1,11 @@
 """DualSMC: the algorithm class that wires the particle filter, the planner and the networks to SB3."""
 
 import math
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import fields, is_dataclass
-from typing import Any, ClassVar, TypeVar
+from functools import partial
+from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
 import torch as th
@@ -50,6 +53,34 @@ def _where(mask: th.Tensor, a: Any, b: Any) -> Any:
         return tuple(_where(mask, x, y) for x, y in zip(a, b, strict=True))
     assert is_dataclass(a)
     return type(a)(**{f.name: _where(mask, getattr(a, f.name), getattr(b, f.name)) for f in fields(a)})
+
+
+class LossTerm(NamedTuple):
+    """One loss of a gradient update: a function that computes it, and the parameters its gradient goes to (None:
+    every leaf it reaches, by ``backward()``; a list: only those, by ``torch.autograd.grad``, so that a loss scored
+    by another network does not train that network)."""
+
+    compute: Callable[[], th.Tensor]
+    parameters: list[th.Tensor] | None = None
+
+
+def _backward(term: LossTerm) -> None:
+    """Accumulate the gradient of one loss term into its parameters' ``.grad``."""
+    loss = term.compute()
+    if term.parameters is None:
+        loss.backward()
+        return
+    grads = th.autograd.grad(loss, term.parameters, allow_unused=True)
+    for param, grad in zip(term.parameters, grads, strict=True):
+        if grad is not None:
+            param.grad = grad if param.grad is None else param.grad + grad
+
+
+def _backward_all(terms: list[LossTerm], threads: int | None = None) -> None:
+    if threads is not None:
+        th.set_num_threads(threads)
+    for term in terms:
+        _backward(term)
 
 
 class DualSMC(OffPolicyAlgorithm):
@@ -126,6 +157,12 @@ class DualSMC(OffPolicyAlgorithm):
         it plans for several envs at once (n_envs × N × M ≥ 256 rows), under bfloat16 autocast; every network's
         output layer stays float32. ``"auto"``: on CUDA with bf16 support, and on CPUs with AMX (where it is 2-3×
         faster at these batch sizes).
+    :param parallel_update: compute each gradient update's losses on two threads: Z's loss on the calling thread,
+        P's, T's, Q's, π's and α's on a worker (they train disjoint parameters, so the update is the same as on one
+        thread). The ops are too small for torch's intra-op threads to pay, so two threads of half the budget each
+        are faster: while ``learn`` runs, acting and each update thread get ``torch.get_num_threads() // 2`` intra-op
+        threads. ``"auto"``: on CPU when torch may use two threads or more and several envs are acted for in one batch
+        (with one env, acting at half the threads costs what the update gains: docs/results.md, "Speed")
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
     :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π (eq. 3).
@@ -190,6 +227,7 @@ class DualSMC(OffPolicyAlgorithm):
         discriminator_negatives: int | None = None,
         discriminator_uniform_negatives: int = 0,
         mixed_precision: bool | str = "auto",
+        parallel_update: bool | str = "auto",
         full_observation: bool = False,
         planner_entropy_coef: str | float = "auto",
         ent_coef: str | float = "auto",
@@ -250,6 +288,9 @@ class DualSMC(OffPolicyAlgorithm):
         self.discriminator_negatives = discriminator_negatives
         self.discriminator_uniform_negatives = discriminator_uniform_negatives
         self.mixed_precision = mixed_precision
+        self.parallel_update = parallel_update
+        self._update_pool: ThreadPoolExecutor | None = None
+        self._thread_budget: int | None = None  # the caller's torch threads, while learn() runs
         self.full_observation = full_observation
         self.planner_entropy_coef = planner_entropy_coef
         self.ent_coef = ent_coef
@@ -336,6 +377,8 @@ class DualSMC(OffPolicyAlgorithm):
             raise ValueError(f"planner_entropy_coef must be 'auto' or a float >= 0, got {self.planner_entropy_coef!r}")
         if self.mixed_precision not in (True, False, "auto"):
             raise ValueError(f"mixed_precision must be True, False or 'auto', got {self.mixed_precision!r}")
+        if self.parallel_update not in (True, False, "auto"):
+            raise ValueError(f"parallel_update must be True, False or 'auto', got {self.parallel_update!r}")
         if not 0.0 <= float(self.exploration_episodes) <= 1.0:
             raise ValueError(f"exploration_episodes is a probability in [0, 1], got {self.exploration_episodes!r}")
         if not 0.0 <= float(self.proposer_fraction) <= 1.0:
@@ -680,11 +723,13 @@ class DualSMC(OffPolicyAlgorithm):
         self._belief, self._summary = belief, next_summary
 
     # --- training ----------------------------------------------------------------------------------------------
-    def _filter_losses(self, data: Any, logs: dict[str, list[float]]) -> th.Tensor:
+    def _filter_losses(self, data: Any, logs: dict[str, list[float]]) -> list[LossTerm]:
         """
         The adversarial filter's losses (eq. 2): Z scores the true state high and both the filter's particles and the
-        proposer's particles low, each paired with its own observation o_t; P fools Z (non-saturating). Returns their
-        sum (they train disjoint parameters: P's loss sees Z frozen, Z's loss sees P's particles detached).
+        proposer's particles low, each paired with its own observation o_t; P fools Z (non-saturating). The shared
+        forward passes (Z's observation encoder, P's proposals) and every random draw run here; the returned terms
+        compute the two losses, which train disjoint parameters: Z's loss sees P's particles detached, and P's
+        gradient is taken with respect to P's parameters only (Z scores the proposals but is not trained by it).
         """
         z_model, proposer = self.policy.observation_model, self.policy.proposer
         n_k = self.discriminator_negatives or self.n_particles
@@ -692,40 +737,116 @@ class DualSMC(OffPolicyAlgorithm):
         if n_k < self.n_particles:  # an unbiased subsample of the filter's particles, without replacement
             keep = th.rand(particles.shape[:2], device=self.device).topk(n_k, dim=1).indices
             particles = particles.gather(1, keep.unsqueeze(-1).expand(-1, -1, particles.shape[-1]))
-        with th.autocast(self.device.type, dtype=self._autocast_dtype or th.float32, enabled=self._autocast_dtype is not None):
+        autocast = {"device_type": self.device.type, "dtype": self._autocast_dtype or th.float32}
+        autocast["enabled"] = self._autocast_dtype is not None
+        with th.autocast(**autocast):
             image_feature = z_model.image_feature(data.observations)  # an image encoder shared with P runs once
             features, _ = z_model.encode(data.observations, (data.hidden_h, data.hidden_c), image_feature)
-            candidates = [data.states.unsqueeze(1), particles]
-            if proposer is not None:
-                proposals = proposer(data.observations, n_k, image_feature=image_feature)
-                candidates.append(proposals.detach())
-            n_u = self.discriminator_uniform_negatives
-            if n_u > 0:  # a fixed reference: states uniform over the state space's box
-                low, high = self.policy.normalizer.low, self.policy.normalizer.high
-                candidates.append(low + (high - low) * th.rand(particles.shape[0], n_u, low.shape[0], device=self.device))
-            logits = z_model.logits(features, th.cat(candidates, dim=1)).float()
-            if proposer is not None and self.proposer_loss == "adversarial":  # scored by Z, parameters frozen
-                fooled = z_model.logits(features.detach(), proposals, frozen=True).float()
-        real, fake_filter = logits[:, 0], logits[:, 1 : 1 + n_k]
-        z_loss = -(F.logsigmoid(real) + F.logsigmoid(-fake_filter).mean(-1))
-        if n_u > 0:
-            z_loss = z_loss - F.logsigmoid(-logits[:, -n_u:]).mean(-1)
-        if proposer is not None:
-            z_loss = z_loss - F.logsigmoid(-logits[:, 1 + n_k : 1 + 2 * n_k]).mean(-1)
+            proposals = proposer(data.observations, n_k, image_feature=image_feature) if proposer is not None else None
+        candidates = [data.states.unsqueeze(1), particles]
+        if proposals is not None:
+            candidates.append(proposals.detach())
+        n_u = self.discriminator_uniform_negatives
+        if n_u > 0:  # a fixed reference: states uniform over the state space's box
+            low, high = self.policy.normalizer.low, self.policy.normalizer.high
+            candidates.append(low + (high - low) * th.rand(particles.shape[0], n_u, low.shape[0], device=self.device))
+
+        def observation_loss() -> th.Tensor:
+            with th.autocast(**autocast):
+                logits = z_model.logits(features, th.cat(candidates, dim=1)).float()
+            real, fake_filter = logits[:, 0], logits[:, 1 : 1 + n_k]
+            z_loss = -(F.logsigmoid(real) + F.logsigmoid(-fake_filter).mean(-1))
+            if proposals is not None:
+                z_loss = z_loss - F.logsigmoid(-logits[:, 1 + n_k : 1 + 2 * n_k]).mean(-1)
+            if n_u > 0:
+                z_loss = z_loss - F.logsigmoid(-logits[:, -n_u:]).mean(-1)
+            z_loss = z_loss.mean()
+            logs.setdefault("observation_loss", []).append(float(z_loss.detach()))
+            return z_loss
+
+        terms = [LossTerm(observation_loss)]
+        if proposer is None or proposals is None:
+            return terms
+
+        def proposer_loss() -> th.Tensor:
             normalize = self.policy.normalizer
-            if self.proposer_loss == "adversarial":
-                proposer_loss = -F.logsigmoid(fooled).mean()  # non-saturating generator loss
+            if self.proposer_loss == "adversarial":  # non-saturating generator loss, scored by Z
+                with th.autocast(**autocast):
+                    fooled = z_model.logits(features.detach(), proposals).float()
+                loss = -F.logsigmoid(fooled).mean()
             elif self.proposer_loss == "l2":  # regressive PF: the proposals regress to the true state
-                proposer_loss = (normalize(proposals.float()) - normalize(data.states).unsqueeze(1)).pow(2).sum(-1).mean()
+                loss = (normalize(proposals.float()) - normalize(data.states).unsqueeze(1)).pow(2).sum(-1).mean()
             else:  # density: −log of the true state's likelihood under the proposals' Gaussian mixture (DPF)
                 sq = (normalize(proposals.float()) - normalize(data.states).unsqueeze(1)).pow(2).sum(-1)
                 h, d = self.density_bandwidth, proposals.shape[-1]
                 log_kernel = -0.5 * sq / h**2 - d * math.log(h) - 0.5 * d * math.log(2 * math.pi)
-                proposer_loss = -(th.logsumexp(log_kernel, dim=1) - math.log(n_k)).mean()
-            logs.setdefault("proposer_loss", []).append(float(proposer_loss.detach()))
-        z_loss = z_loss.mean()
-        logs.setdefault("observation_loss", []).append(float(z_loss.detach()))
-        return z_loss + proposer_loss if proposer is not None else z_loss
+                loss = -(th.logsumexp(log_kernel, dim=1) - math.log(n_k)).mean()
+            logs.setdefault("proposer_loss", []).append(float(loss.detach()))
+            return loss
+
+        terms.append(LossTerm(proposer_loss, [p for p in proposer.parameters() if p.requires_grad]))
+        return terms
+
+    def _rl_losses(self, data: Any, logs: dict[str, list[float]], generator: th.Generator) -> th.Tensor:
+        """
+        The losses of T (and its reward head), the critic Q, the policy π and the entropy coefficient α (Algorithm 2,
+        line 6 and SAC on the belief): one sum, each term reaching only its own network's parameters (targets are
+        detached, and Q scores π's actions with its parameters frozen). Their noise comes from ``generator``.
+        """
+        policy = self.policy
+        rewards, dones = data.rewards.squeeze(-1), data.dones.squeeze(-1)
+        # Transition model T_ψ: Gaussian likelihood of s' − s, and its reward head (Algorithm 2, line 6).
+        log_prob, predicted_reward = policy.transition_model.log_prob(data.states, data.actions, data.next_states)
+        transition_loss = -log_prob.mean()
+        reward_loss = F.smooth_l1_loss(predicted_reward, rewards)  # Huber: ±100 rewards must not swamp the NLL
+
+        # Critic Q_ω on the true state (SAC; the policy's next action comes from the next belief).
+        ent_coef = self.log_ent_coef.detach().exp() if self.log_ent_coef is not None else self.ent_coef_tensor
+        with th.no_grad():
+            next_mean, next_top = self._belief_input(data.next_belief_mean, data.next_top_states)
+            next_actions, next_log_pi = policy.actor.sample(next_top, next_mean, generator)
+            next_q = policy.critic_target.min_q(data.next_states, next_actions) - ent_coef * next_log_pi
+            target_q = rewards + (1.0 - dones) * data.discounts.squeeze(-1) * next_q  # γ^n for n-step returns
+        current_q = policy.critic(data.states, data.actions)
+        critic_loss = 0.5 * ((current_q - target_q.unsqueeze(0)) ** 2).mean(-1).sum()
+
+        # Policy π_ρ on the belief, scored by the critic (parameters frozen) on the true state.
+        belief_mean, top_states = self._belief_input(data.belief_mean, data.top_states)
+        actions_pi, log_pi = policy.actor.sample(top_states, belief_mean, generator)
+        actor_loss = (ent_coef * log_pi - policy.critic.min_q(data.states, actions_pi, frozen=True)).mean()
+        total_loss = transition_loss + reward_loss + critic_loss + actor_loss
+        if self.log_ent_coef is not None:
+            ent_coef_loss = -(self.log_ent_coef * (log_pi.detach() + self.target_entropy_value)).mean()
+            total_loss = total_loss + ent_coef_loss
+            logs.setdefault("ent_coef_loss", []).append(float(ent_coef_loss.detach()))
+        for name, value in (
+            ("transition_loss", transition_loss),
+            ("reward_loss", reward_loss),
+            ("critic_loss", critic_loss),
+            ("actor_loss", actor_loss),
+            ("ent_coef", ent_coef),
+        ):
+            logs.setdefault(name, []).append(float(value.detach()))
+        return total_loss
+
+    def _lstm_filter_loss(self, data: Any, logs: dict[str, list[float]]) -> th.Tensor:
+        """The LSTM filter baseline: the LSTM's state estimate regresses the true state (squared error, normalised)."""
+        estimator = self.policy.state_estimator
+        assert estimator is not None
+        features, _ = estimator.encode(data.observations, (data.hidden_h, data.hidden_c))
+        normalize = self.policy.normalizer
+        loss = (normalize(estimator.estimate(features)) - normalize(data.states)).pow(2).sum(-1).mean()
+        logs.setdefault("lstm_filter_loss", []).append(float(loss.detach()))
+        return loss
+
+    def _parallel_threads(self) -> int | None:
+        """Intra-op torch threads of each of the update's two threads (None: the update runs on one thread)."""
+        budget = self._thread_budget or th.get_num_threads()
+        if self.parallel_update == "auto":
+            parallel = self.device.type == "cpu" and budget > 1 and self.n_envs > 1
+        else:
+            parallel = bool(self.parallel_update)
+        return max(1, budget // 2) if parallel else None
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         policy = self.policy
@@ -734,71 +855,45 @@ class DualSMC(OffPolicyAlgorithm):
         if self.ent_coef_optimizer is not None:
             optimizers.append(self.ent_coef_optimizer)
         self._update_learning_rate(optimizers)
-        t_model = policy.transition_model
         logs: dict[str, list[float]] = {}
+        per_thread = self._parallel_threads()
+        if per_thread is not None and self._update_pool is None:
+            self._update_pool = ThreadPoolExecutor(1, thread_name_prefix="dualsmc-update")
+        generator = th.Generator(device=self.device)
 
         for _ in range(gradient_steps):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[arg-type]
-            rewards, dones = data.rewards.squeeze(-1), data.dones.squeeze(-1)
             for opt in optimizers:
                 opt.zero_grad(set_to_none=True)
-            # Every loss below reaches only its own network's parameters (targets are detached, and where a loss is
-            # scored by another network, that network's parameters are frozen), so one backward pass of their sum
-            # gives exactly the gradients of separate passes.
-
-            # Transition model T_ψ: Gaussian likelihood of s' − s, and its reward head (Algorithm 2, line 6).
-            log_prob, predicted_reward = t_model.log_prob(data.states, data.actions, data.next_states)
-            transition_loss = -log_prob.mean()
-            reward_loss = F.smooth_l1_loss(predicted_reward, rewards)  # Huber: ±100 rewards must not swamp the NLL
-            total_loss = transition_loss + reward_loss
-
-            # Observation model Z_θ against proposer P_φ (eq. 2): Z scores the true state high and both the filter's
-            # particles and the proposer's particles low, each paired with its own observation o_t; P fools Z.
+            # The update's losses train disjoint sets of parameters, so their gradients can be computed separately
+            # (and, with parallel_update, the filter's and the rest on two threads) with exactly the same result as one
+            # backward pass of their sum. All randomness is drawn from the global RNG before they run: the RL losses'
+            # noise from a generator seeded from it, so that the run is the same in either mode.
+            generator.manual_seed(int(th.randint(2**62, (1,))))
             if self.filter_type == "lstm" and not self.full_observation:
-                estimator = policy.state_estimator
-                assert estimator is not None
-                features, _ = estimator.encode(data.observations, (data.hidden_h, data.hidden_c))
-                normalize = policy.normalizer
-                lstm_loss = (normalize(estimator.estimate(features)) - normalize(data.states)).pow(2).sum(-1).mean()
-                total_loss = total_loss + lstm_loss
-                logs.setdefault("lstm_filter_loss", []).append(float(lstm_loss.detach()))
+                terms = [LossTerm(partial(self._lstm_filter_loss, data, logs))]
             elif not self.full_observation:
-                total_loss = total_loss + self._filter_losses(data, logs)
-
-            # Critic Q_ω on the true state (SAC; the policy's next action comes from the next belief).
-            ent_coef = self.log_ent_coef.detach().exp() if self.log_ent_coef is not None else self.ent_coef_tensor
-            with th.no_grad():
-                next_mean, next_top = self._belief_input(data.next_belief_mean, data.next_top_states)
-                next_actions, next_log_pi = policy.actor.sample(next_top, next_mean)
-                next_q = policy.critic_target.min_q(data.next_states, next_actions) - ent_coef * next_log_pi
-                target_q = rewards + (1.0 - dones) * data.discounts.squeeze(-1) * next_q  # γ^n for n-step returns
-            current_q = policy.critic(data.states, data.actions)
-            critic_loss = 0.5 * ((current_q - target_q.unsqueeze(0)) ** 2).mean(-1).sum()
-
-            # Policy π_ρ on the belief, scored by the critic (parameters frozen) on the true state.
-            belief_mean, top_states = self._belief_input(data.belief_mean, data.top_states)
-            actions_pi, log_pi = policy.actor.sample(top_states, belief_mean)
-            actor_loss = (ent_coef * log_pi - policy.critic.min_q(data.states, actions_pi, frozen=True)).mean()
-            total_loss = total_loss + critic_loss + actor_loss
-
-            if self.log_ent_coef is not None:
-                ent_coef_loss = -(self.log_ent_coef * (log_pi.detach() + self.target_entropy_value)).mean()
-                total_loss = total_loss + ent_coef_loss
-                logs.setdefault("ent_coef_loss", []).append(float(ent_coef_loss.detach()))
-            total_loss.backward()
+                terms = self._filter_losses(data, logs)
+            else:
+                terms = []
+            terms.append(LossTerm(partial(self._rl_losses, data, logs, generator)))
+            if per_thread is not None and len(terms) > 1:
+                threads = th.get_num_threads()
+                th.set_num_threads(per_thread)  # two teams of the full budget would oversubscribe the cores
+                try:
+                    pending = self._update_pool.submit(_backward_all, terms[1:], per_thread)  # type: ignore[union-attr]
+                    try:
+                        _backward(terms[0])  # Z's loss: the largest batch (B × (1 + 2 × negatives) rows)
+                    finally:
+                        pending.result()
+                finally:
+                    th.set_num_threads(threads)
+            else:
+                _backward_all(terms)
 
             for opt in optimizers:
                 opt.step()
             polyak_update(policy.critic.parameters(), policy.critic_target.parameters(), self.tau)
-
-            for name, value in (
-                ("transition_loss", transition_loss),
-                ("reward_loss", reward_loss),
-                ("critic_loss", critic_loss),
-                ("actor_loss", actor_loss),
-                ("ent_coef", ent_coef),
-            ):
-                logs.setdefault(name, []).append(float(value.detach()))
 
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
@@ -922,7 +1017,8 @@ class DualSMC(OffPolicyAlgorithm):
     # --- saving ------------------------------------------------------------------------------------------------
     def _excluded_save_params(self) -> list[str]:
         acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "_planner_copies"]
-        acting += ["_planner_copies_version", "last_plan", "last_summary", "last_belief_mean"]
+        acting += ["_planner_copies_version", "last_plan", "last_summary", "last_belief_mean", "_update_pool"]
+        acting += ["_thread_budget"]
         return [*super()._excluded_save_params(), *acting]
 
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
@@ -958,11 +1054,21 @@ class DualSMC(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfDualSMC:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
+        # With the parallel update, the caller's torch threads are shared out: half of them for acting and for each of
+        # the update's two threads (restored afterwards).
+        self._thread_budget = th.get_num_threads()
+        per_thread = self._parallel_threads()
+        if per_thread is not None:
+            th.set_num_threads(per_thread)
+        try:
+            return super().learn(
+                total_timesteps=total_timesteps,
+                callback=callback,
+                log_interval=log_interval,
+                tb_log_name=tb_log_name,
+                reset_num_timesteps=reset_num_timesteps,
+                progress_bar=progress_bar,
+            )
+        finally:
+            th.set_num_threads(self._thread_budget)
+            self._thread_budget = None

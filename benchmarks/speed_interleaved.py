@@ -1,0 +1,89 @@
+"""
+``learn`` env steps per second of DualSMC under two (or more) settings of one attribute, interleaved in one process,
+at the paper's floor-positioning sizes (K = 100, N = 30, M = 3, H = 10, batch 64).
+
+    python benchmarks/speed_interleaved.py --attribute parallel_update --values false true [--n-envs 8] [--threads 2]
+        [--chunk-steps 240] [--rounds 4] [--kwargs JSON] [--label NAME] [--out benchmarks/results/speed_interleaved.json]
+
+This machine's speed drifts by tens of percent within minutes (docs/results.md, "Speed"), so two settings measured one
+after the other in separate processes are not comparable. Here one model learns ``--rounds`` rounds of
+``--chunk-steps`` env steps per setting, the settings alternating, and the median over rounds is reported per setting
+(with every round's figure). The attribute is set on the model between chunks (it must be one that DualSMC reads
+at each step or update, e.g. ``parallel_update``). One gradient update per env step, as ``benchmarks/speed.py``.
+"""
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch as th
+from _results import write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--attribute", required=True, help="the DualSMC attribute to vary")
+    parser.add_argument("--values", nargs="+", required=True, help="its values, as JSON (false, true, 8, \"auto\")")
+    parser.add_argument("--n-envs", type=int, default=8)
+    parser.add_argument("--threads", type=int, default=2, help="torch threads")
+    parser.add_argument("--chunk-steps", type=int, default=240)
+    parser.add_argument("--rounds", type=int, default=4)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--kwargs", default='{"discriminator_negatives": 16}', help="DualSMC arguments as JSON")
+    parser.add_argument("--label", default=None)
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "speed_interleaved.json"))
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_dualsmc import DualSMC
+
+    values = [json.loads(v) for v in args.values]
+    sizes = {"n_particles": 100, "n_trajectories": 30, "top_m": 3, "planning_horizon": 10, "batch_size": 64}
+    model = DualSMC(
+        "MlpPolicy",
+        make_vec_env("FloorPositioning-v0", n_envs=args.n_envs, seed=args.seed),
+        learning_starts=1000,
+        gradient_steps=-1,
+        seed=args.seed,
+        **sizes,
+        **json.loads(args.kwargs),
+    )
+    if not hasattr(model, args.attribute):
+        raise SystemExit(f"DualSMC has no attribute {args.attribute!r}")
+    model.learn(1000)  # fill the buffer with random actions
+    model.learning_starts = 0
+    model.learn(10 * args.n_envs, reset_num_timesteps=False)  # warm-up
+    rounds: dict[str, list[float]] = {json.dumps(v): [] for v in values}
+    for _ in range(args.rounds):
+        for value in values:
+            setattr(model, args.attribute, value)
+            start = time.perf_counter()
+            model.learn(args.chunk_steps, reset_num_timesteps=False)
+            rounds[json.dumps(value)].append(round(args.chunk_steps / (time.perf_counter() - start), 2))
+            print(f"{args.attribute}={json.dumps(value)}: {rounds[json.dumps(value)][-1]} env steps/s", flush=True)
+    results = {
+        "attribute": args.attribute,
+        "median_learn_steps_per_s": {k: float(np.median(v)) for k, v in rounds.items()},
+        "rounds": rounds,
+        "n_envs": args.n_envs,
+        "threads": args.threads,
+        "chunk_steps": args.chunk_steps,
+        "kwargs": json.loads(args.kwargs),
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {th.__version__}",
+        "seed": args.seed,
+        "date": time.strftime("%Y-%m-%d %H:%M"),
+    }
+    for key, median in results["median_learn_steps_per_s"].items():
+        print(f"median {args.attribute}={key}: {median:.1f} env steps/s")
+    label = args.label or f"{args.attribute}, {args.n_envs} envs, {args.threads} threads"
+    write_labelled(results, label, args.out)
+
+
+if __name__ == "__main__":
+    main()
