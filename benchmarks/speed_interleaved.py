@@ -27,7 +27,7 @@ from _results import write_labelled  # benchmarks/_results.py (the script's fold
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--attribute", required=True, help="the DualSMC attribute to vary")
-    parser.add_argument("--values", nargs="+", required=True, help="its values, as JSON (false, true, 8, \"auto\")")
+    parser.add_argument("--values", nargs="+", required=True, help='its values, as JSON (false, true, 8, "auto")')
     parser.add_argument("--n-envs", type=int, default=8)
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
     parser.add_argument("--chunk-steps", type=int, default=240)
