@@ -12,8 +12,9 @@ Each (method, seed) trains in chunks of ``--chunk-episodes`` episodes (50 steps 
 (and, off-policy, the replay buffer) is checkpointed after every chunk in ``--runs-dir/<method>_seed<S>``, with the
 return of every training episode so far. ``--report-only`` writes ``benchmarks/results/reacher_curves.json`` and
 ``.png`` (mean return per episode, averaged over 100-episode windows, mean ± std over seeds) and the table of final
-returns (last 100 training episodes) to ``benchmarks/results/reacher_table.md``. ``--plot-particles`` draws
-``benchmarks/results/reacher_particles.png`` from the DualSMC run of ``--seeds[0]``.
+returns to ``benchmarks/results/reacher_table.md``: over the last 100 training episodes, and of each final model on
+``--eval-episodes`` held-out episodes (seeds disjoint from training) acting through ``predict``, sampling and not.
+``--plot-particles`` draws ``benchmarks/results/reacher_particles.png`` from the DualSMC run of ``--seeds[0]``.
 """
 
 import argparse
@@ -111,7 +112,40 @@ def train(method: str, seed: int, args: argparse.Namespace) -> None:
         )
 
 
-def report(methods: list[str], seeds: list[int], runs_dir: Path) -> dict[str, Any]:
+def held_out_returns(method: str, run_dir: Path, record: dict[str, Any], episodes: int) -> dict[str, float]:
+    """
+    Mean return of the run's final model on ``episodes`` held-out episodes (seeds from HELD_OUT_SEED_OFFSET, disjoint
+    from training), acting through ``predict`` with and without sampling; cached in the run's record.json for the
+    number of training episodes it was computed at.
+    """
+    cached = record.get("held_out")
+    if cached and cached["at_episodes"] == len(record["returns"]) and cached["episodes"] == episodes:
+        return cached
+    import gymnasium as gym
+    from dualsmc_envs import FullyObserved
+    from sb3_contrib import RecurrentPPO
+    from stable_baselines3 import SAC
+
+    from sb3_dualsmc import DualSMC
+    from sb3_dualsmc.common.evaluation import evaluate_pomdp
+
+    classes = {"dualsmc": DualSMC, "smcp_full": DualSMC, "sac": SAC, "ppo_lstm": RecurrentPPO}
+    load_kwargs = {"buffer_size": 1} if classes[method] is not RecurrentPPO else {}
+    model = classes[method].load(run_dir / "model.zip", device="cpu", **load_kwargs)
+
+    def make_env() -> gym.Env:
+        env = gym.make(ENV_ID)
+        return FullyObserved(env) if method == "smcp_full" else env
+
+    result = {"at_episodes": len(record["returns"]), "episodes": episodes}
+    for mode, deterministic in (("stochastic", False), ("deterministic", True)):
+        result[mode] = evaluate_pomdp(model, make_env, n_episodes=episodes, deterministic=deterministic).mean_return
+    record["held_out"] = result
+    (run_dir / "record.json").write_text(json.dumps(record))
+    return result
+
+
+def report(methods: list[str], seeds: list[int], runs_dir: Path, eval_episodes: int = 100) -> dict[str, Any]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -119,8 +153,9 @@ def report(methods: list[str], seeds: list[int], runs_dir: Path) -> dict[str, An
 
     curves: dict[str, Any] = {}
     lines = [
-        "| method | final mean return (last 100 episodes) | episodes | seeds | training (h, mean) |",
-        "|---|---|---|---|---|",
+        "| method | training return (last 100 episodes) | held-out return, stochastic | held-out, deterministic "
+        "| episodes | seeds | training (h, mean) |",
+        "|---|---|---|---|---|---|---|",
     ]
     fig, ax = plt.subplots(figsize=(7, 4))
     for method in methods:
@@ -140,10 +175,15 @@ def report(methods: list[str], seeds: list[int], runs_dir: Path) -> dict[str, An
         ax.plot(x, mean, label=METHODS[method])
         ax.fill_between(x, mean - std, mean + std, alpha=0.2)
         finals = [np.mean(r["returns"][-WINDOW:]) for r in runs]
+        held = [held_out_returns(method, runs_dir / f"{method}_seed{r['seed']}", r, eval_episodes) for r in runs]
         curves[method] = {"episodes": x.tolist(), "mean": mean.tolist(), "std": std.tolist(), "finals": finals}
+        curves[method]["held_out"] = held
         hours = np.mean([r["train_seconds"] for r in runs]) / 3600
+        stochastic, deterministic = ([h[mode] for h in held] for mode in ("stochastic", "deterministic"))
         lines.append(
-            f"| {METHODS[method]} | {np.mean(finals):.2f} ± {np.std(finals):.2f} | {n * WINDOW} | {len(runs)} | {hours:.2f} |"
+            f"| {METHODS[method]} | {np.mean(finals):.2f} ± {np.std(finals):.2f} | {np.mean(stochastic):.2f} ± "
+            f"{np.std(stochastic):.2f} | {np.mean(deterministic):.2f} ± {np.std(deterministic):.2f} | "
+            f"{min(len(r['returns']) for r in runs)} | {len(runs)} | {hours:.2f} |"
         )
     ax.set(xlabel="training episodes", ylabel=f"mean return ({WINDOW}-episode windows)", title=ENV_ID)
     ax.legend()
@@ -206,6 +246,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--runs-dir", default="runs/reacher")
     parser.add_argument("--report-only", action="store_true")
+    parser.add_argument("--eval-episodes", type=int, default=100, help="held-out episodes for each final model")
     parser.add_argument("--plot-particles", action="store_true")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
@@ -219,7 +260,7 @@ def main() -> None:
         for seed in args.seeds:
             for method in args.methods:
                 train(method, seed, args)
-    report(args.methods, args.seeds, Path(args.runs_dir))
+    report(args.methods, args.seeds, Path(args.runs_dir), args.eval_episodes)
 
 
 if __name__ == "__main__":

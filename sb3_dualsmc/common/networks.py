@@ -116,7 +116,8 @@ def refresh_copy(clone: nn.Module, module: nn.Module) -> None:
 
 def frozen_call(module: nn.Module, *args: th.Tensor) -> th.Tensor:
     """``module(*args)`` with its parameters detached: gradients reach the inputs only (a loss scored by a network
-    that it must not train)."""
+    that it must not train). ``functional_call`` swaps the module's parameters for the call, so no other thread may
+    use ``module`` meanwhile (the parallel update scores P's proposals with ``autograd.grad`` instead)."""
     params = {name: p.detach() for name, p in module.named_parameters()}
     return th.func.functional_call(module, params, args)
 
@@ -383,17 +384,14 @@ class ObservationModel(RecurrentObservationEncoder):
         super().__init__(obs_dim, normalizer, encoder_arch, feature_dim, lstm_hidden_size, lstm_layers, encoder)
         self.head = SplitInputMLP(lstm_hidden_size, normalizer.feature_dim, head_arch, 1)
 
-    def logits(self, features: th.Tensor, states: th.Tensor, frozen: bool = False) -> th.Tensor:
+    def logits(self, features: th.Tensor, states: th.Tensor) -> th.Tensor:
         """
         Discriminator logits of states given their observation's feature.
 
         :param features: encoded observations, shape (B, hidden)
         :param states: states to score, shape (B, P, state_dim), each row paired with its own observation
-        :param frozen: detach the head's parameters (for the proposer's loss)
         :return: logits, shape (B, P)
         """
-        if frozen:
-            return frozen_call(self.head, features, self.normalizer.features(states)).squeeze(-1)
         return self.head(features, self.normalizer.features(states)).squeeze(-1)
 
 
