@@ -4,7 +4,7 @@ a configuration of the one ``DualSMC`` class trained with ``benchmarks/floor_pos
 plus the row's options) and evaluated with the held-out protocol.
 
     python benchmarks/paper_table_floor.py --seeds 0 1 2 --total-steps 60000 [--rows dualsmc smcp_adversarial ...]
-        [--final-episodes 1000] [--threads 1] [--runs-dir /work/runs/table]
+        [--final-episodes 1000] [--threads 1] [--n-envs 1] [--runs-dir /work/runs/table]
     python benchmarks/paper_table_floor.py --report-only      # rebuild the table from the results so far
 
 Each (row, seed) is a resumable run in ``--runs-dir/<row>_seed<S>`` (model and replay buffer checkpointed every
@@ -65,6 +65,7 @@ def run_row(row: str, seed: int, args: argparse.Namespace) -> None:
         "--eval-episodes", str(args.eval_episodes),
         "--final-episodes", str(args.final_episodes),
         "--threads", str(args.threads),
+        "--n-envs", str(args.n_envs),
         "--kwargs", json.dumps({**COMMON, **options}),
         "--out", str(result_path(row, seed)),
     ]  # fmt: skip
@@ -135,6 +136,7 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=50)
     parser.add_argument("--final-episodes", type=int, default=1000)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--n-envs", type=int, default=1, help="envs acted for in one batch (floor_positioning.py --n-envs)")
     parser.add_argument("--runs-dir", default="runs/table")
     parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args()

@@ -197,8 +197,9 @@ def report(methods: list[str], seeds: list[int], runs_dir: Path, eval_episodes: 
     return curves
 
 
-def plot_particles(seed: int, runs_dir: Path, episode_seed: int = 10_000_000) -> Path:
-    """The belief over the target (state dimensions 6, 7) at several steps of one held-out episode, top-down."""
+def plot_particles(seed: int, runs_dir: Path, episode_seed: int = 10_000_000, n_episodes: int = 50) -> Path:
+    """The belief over the target (state dimensions 6, 7) at several steps of one held-out episode, top-down, and its
+    error and spread per time step over ``n_episodes`` held-out episodes (also written to reacher_particles.json)."""
     import gymnasium as gym
     import matplotlib
 
@@ -225,16 +226,51 @@ def plot_particles(seed: int, runs_dir: Path, episode_seed: int = 10_000_000) ->
         obs, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:
             break
-    fig, axes = plt.subplots(1, len(frames), figsize=(3 * len(frames), 3.3))
-    for ax, (t, image, spread, error) in zip(axes, frames, strict=True):
+    over_time = target_belief_over_time(model, n_episodes)
+    (RESULTS / "reacher_particles.json").write_text(json.dumps(over_time, indent=1))
+    fig, axes = plt.subplots(1, len(frames) + 1, figsize=(3 * (len(frames) + 1), 3.3))
+    for ax, (t, image, spread, error) in zip(axes, frames, strict=False):
         ax.imshow(image)
         ax.set(title=f"t = {t}: spread {spread:.3f}, error {error:.3f}", xticks=[], yticks=[])
+    ax = axes[-1]
+    ax.plot(over_time["error"], label="‖belief mean − target‖")
+    ax.plot(over_time["spread"], label="belief spread")
+    ax.set(xlabel="time step", ylabel="m", title=f"target belief, {n_episodes} held-out episodes")
+    ax.legend(fontsize=7)
     fig.suptitle("DualSMC on ModifiedReacher-v0: belief particles over the hidden target (purple)")
     fig.tight_layout()
     path = RESULTS / "reacher_particles.png"
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def target_belief_over_time(model: Any, n_episodes: int, seed_offset: int = 10_000_000) -> dict[str, Any]:
+    """
+    The belief over the target (state dimensions 6, 7) along held-out episodes: per time step, the mean over episodes
+    of the distance between the belief mean and the true target, and of the belief's weighted spread around its mean.
+    """
+    import gymnasium as gym
+
+    env = gym.make(ENV_ID)
+    errors, spreads = np.full((n_episodes, EPISODE_STEPS), np.nan), np.full((n_episodes, EPISODE_STEPS), np.nan)
+    model.record_plans = True  # keeps the weighted belief of each predict in last_summary
+    for episode in range(n_episodes):
+        obs, info = env.reset(seed=seed_offset + episode)
+        state, start = None, np.ones(1, dtype=bool)
+        for t in range(EPISODE_STEPS):
+            action, state = model.predict(obs, state=state, episode_start=start)
+            start[:] = False
+            summary = model.last_summary
+            particles, weights = summary.particles[0, :, 6:8].numpy(), summary.log_weights[0].exp().numpy()
+            mean = summary.mean[0, 6:8].numpy()
+            errors[episode, t] = np.linalg.norm(mean - info["state"][6:8])
+            spreads[episode, t] = np.sqrt((weights[:, None] * (particles - mean) ** 2).sum())
+            obs, _, terminated, truncated, info = env.step(action)
+            if terminated or truncated:
+                break
+    env.close()
+    return {"episodes": n_episodes, "error": np.nanmean(errors, 0).tolist(), "spread": np.nanmean(spreads, 0).tolist()}
 
 
 def main() -> None:
@@ -254,7 +290,7 @@ def main() -> None:
 
     RESULTS.mkdir(parents=True, exist_ok=True)
     if args.plot_particles:
-        print(plot_particles(args.seeds[0], Path(args.runs_dir)))
+        print(plot_particles(args.seeds[0], Path(args.runs_dir), n_episodes=args.eval_episodes))
         return
     if not args.report_only:
         for seed in args.seeds:
