@@ -86,9 +86,14 @@ def train(method: str, seed: int, args: argparse.Namespace) -> None:
         model = cls.load(ckpt, env=env)
         if buffer_path.exists():
             model.load_replay_buffer(buffer_path)
+        static = tuple(getattr(model, "static_state_dims", None) or ())
+        if static and "static_state_dims" not in record:  # a checkpoint from before T kept the target static
+            record["static_state_dims"] = {"dims": list(static), "from_episode": len(record["returns"])}
     else:
         model, _ = _make_model(method, seed)
         record = {"method": method, "seed": seed, "returns": [], "train_seconds": 0.0}
+        if getattr(model, "static_state_dims", None):
+            record["static_state_dims"] = {"dims": list(model.static_state_dims), "from_episode": 0}
 
     class Returns(BaseCallback):
         def _on_step(self) -> bool:

@@ -162,6 +162,9 @@ class ModifiedReacherEnv(ReacherEnv):
         self.state_space = _box([-1.0] * 4 + [-v, -v, -g, -g], [1.0] * 4 + [v, v, g, g])
         c, s, v0 = float(np.cos(INITIAL_ANGLE)), float(np.sin(INITIAL_ANGLE)), INITIAL_VELOCITY
         self.initial_state_space = _box([c, c, -s, -s, -v0, -v0, -g, -g], [1.0, 1.0, s, s, v0, v0, g, g])
+        #: The state components that never change within an episode (the target's position): a filter's transition
+        #: model can keep them instead of learning that they do not move (DualSMC reads this attribute).
+        self.static_state_dims = (STATE_LABELS.index("target x"), STATE_LABELS.index("target y"))
 
         self._noise_rng: np.random.Generator | None = None
         self._reset_options: dict[str, Any] | None = None

@@ -263,6 +263,8 @@ def test_an_env_without_a_state_space_or_with_discrete_actions_is_refused() -> N
         ({"exploration_episodes": 1.5}, "exploration_episodes"),
         ({"n_steps": 0}, "n_steps"),
         ({"parallel_update": "yes"}, "parallel_update"),
+        ({"static_state_dims": (2,)}, "static_state_dims"),
+        ({"static_state_dims": (0, 0)}, "static_state_dims"),
         ({"discriminator_uniform_negatives": -1}, "discriminator_uniform_negatives"),
         ({"state_space": spaces.Box(-np.inf, np.inf, (2,)), "discriminator_uniform_negatives": 4}, "bounded state space"),
         ({"policy_kwargs": {"net_arch": {"critc": [8]}}}, "net_arch"),

@@ -291,6 +291,7 @@ def test_dualsmc_learns_and_saves_and_loads(tmp_path):
 
     model = DualSMC("MlpPolicy", ENV_ID, seed=0, **TINY)
     assert model.state_space.shape == (STATE_DIM,)
+    assert model.static_state_dims == (6, 7)  # the target, read from the env
     model.learn(300)
     assert model._n_updates > 200
     for name in ("transition_loss", "observation_loss", "critic_loss", "actor_loss", "proposer_loss"):
@@ -305,6 +306,7 @@ def test_dualsmc_learns_and_saves_and_loads(tmp_path):
     assert before.shape == (2,) and state[0].shape == (1, 16, STATE_DIM)
     model.save(tmp_path / "model.zip")
     loaded = DualSMC.load(tmp_path / "model.zip")
+    assert loaded.policy.transition_model.static_dims == (6, 7)  # saved with the model, also loaded without an env
     after, state_after = loaded.predict(obs, deterministic=True)
     np.testing.assert_allclose(before, after, atol=1e-6)
     np.testing.assert_allclose(state[0], state_after[0], atol=1e-6)
@@ -315,3 +317,23 @@ def test_dualsmc_learns_and_saves_and_loads(tmp_path):
         loaded.predict(obs2, state=state_after, episode_start=np.array([False]), deterministic=True)[0],
         atol=1e-6,
     )
+
+
+def test_the_transition_model_keeps_the_static_target_exactly():
+    """The env declares the target static: T's samples keep it exactly and its likelihood ignores it."""
+    import torch as th
+
+    from sb3_dualsmc import DualSMC
+
+    model = DualSMC("MlpPolicy", ENV_ID, seed=0, **TINY)
+    t_model = model.policy.transition_model
+    model.state_space.seed(0)
+    states = th.as_tensor(np.stack([model.state_space.sample() for _ in range(64)]))
+    actions = th.rand(64, 2) * 2 - 1
+    with th.no_grad():
+        next_states, _ = t_model.sample(states, actions)
+        assert th.equal(next_states[:, 6:8], states[:, 6:8])
+        assert not th.equal(next_states[:, :6], states[:, :6])
+        moved = next_states.clone()
+        moved[:, 6:8] += 0.05
+        th.testing.assert_close(t_model.log_prob(states, actions, moved)[0], t_model.log_prob(states, actions, next_states)[0])

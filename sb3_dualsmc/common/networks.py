@@ -458,16 +458,29 @@ class TransitionModel(nn.Module):
     T_ψ(s, a): Gaussian residual dynamics s' = s + μ_ψ(s, a) + σ_ψ(s, a) ε and the reward r_ψ(s, a), one network with
     2D + 1 outputs (Algorithm 2, line 6: "ŝ_{i+1}, r_i ~ T_ψ(ŝ_i, a_i)").
 
+    State components that are constant within an episode (``static_dims``, e.g. a hidden target's position) are
+    kept exactly: their residual is zero and noise-free, and they are left out of the likelihood. A learned residual
+    of exactly zero is otherwise only approximately zero, and its small bias accumulates in the filter's particles
+    step after step (on ModifiedReacher-v0 the belief over the target drifted 0.002 per step: docs/results.md).
+
     :param normalizer: the state normaliser
     :param action_dim: size of the (scaled, [-1, 1]) action
     :param net_arch: hidden widths
+    :param static_dims: indices of the state components that stay constant within an episode
     """
 
-    def __init__(self, normalizer: StateNormalizer, action_dim: int, net_arch: list[int]) -> None:
+    def __init__(
+        self, normalizer: StateNormalizer, action_dim: int, net_arch: list[int], static_dims: tuple[int, ...] = ()
+    ) -> None:
         super().__init__()
         self.normalizer = normalizer
         self.state_dim = state_dim = normalizer.center.shape[0]
         self.net = mlp(normalizer.feature_dim + action_dim, net_arch, 2 * state_dim + 1)
+        self.static_dims = tuple(int(i) for i in static_dims)
+        dynamic = th.ones(state_dim)
+        dynamic[list(self.static_dims)] = 0.0
+        # not in the state dict: derived from the constructor argument (so older checkpoints still load)
+        self.register_buffer("dynamic_mask", dynamic, persistent=False)
 
     def forward(self, states: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """
@@ -478,13 +491,18 @@ class TransitionModel(nn.Module):
         actions = actions.expand(*states.shape[:-1], actions.shape[-1])
         out = self.net(th.cat([self.normalizer.features(states), actions], dim=-1))
         d = self.state_dim
-        return out[..., :d], th.clamp(out[..., d : 2 * d], LOG_STD_MIN, LOG_STD_MAX), out[..., 2 * d]
+        mean = out[..., :d] * self.dynamic_mask.to(out.dtype) if self.static_dims else out[..., :d]
+        return mean, th.clamp(out[..., d : 2 * d], LOG_STD_MIN, LOG_STD_MAX), out[..., 2 * d]
 
     def log_prob(self, states: th.Tensor, actions: th.Tensor, next_states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """Gaussian log-likelihood of the observed residual (summed over dimensions) and the predicted reward."""
+        """Gaussian log-likelihood of the observed residual (summed over the dimensions that change) and the
+        predicted reward."""
         mean, log_std, reward = self(states, actions)
         z = (next_states - states - mean) * th.exp(-log_std)
-        return (-0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1), reward
+        log_prob = -0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
+        if self.static_dims:
+            log_prob = log_prob * self.dynamic_mask
+        return log_prob.sum(-1), reward
 
     def sample(
         self, states: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None
@@ -496,6 +514,8 @@ class TransitionModel(nn.Module):
         """
         mean, log_std, reward = self(states, actions)
         noise = th.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
+        if self.static_dims:
+            noise = noise * self.dynamic_mask.to(noise.dtype)
         return self.normalizer.clamp(states + mean + th.exp(log_std) * noise), reward
 
 

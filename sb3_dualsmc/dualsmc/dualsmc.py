@@ -175,6 +175,10 @@ class DualSMC(OffPolicyAlgorithm):
         or a float (fixed)
     :param target_entropy: target entropy of the learned α (``"auto"``: −|A|)
     :param state_space: the true state's space; read from the environment's ``state_space`` attribute when None
+    :param static_state_dims: indices of the state components that stay constant within an episode (e.g. a hidden
+        target's position): the transition model keeps them exactly instead of learning a zero residual, whose small
+        bias would move the particles a little every step. None: read from the environment's ``static_state_dims``
+        attribute, none if it has no such attribute
     :param initial_state_space: the prior of the initial particles; read from the environment's
         ``initial_state_space`` attribute when None, falling back to ``state_space``
     :param replay_buffer_kwargs: extra arguments of the replay buffer
@@ -233,6 +237,7 @@ class DualSMC(OffPolicyAlgorithm):
         ent_coef: str | float = "auto",
         target_entropy: str | float = "auto",
         state_space: spaces.Box | None = None,
+        static_state_dims: tuple[int, ...] | list[int] | None = None,
         initial_state_space: spaces.Box | tuple[spaces.Box, ...] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
@@ -296,6 +301,7 @@ class DualSMC(OffPolicyAlgorithm):
         self.ent_coef = ent_coef
         self.target_entropy = target_entropy
         self.state_space = state_space
+        self.static_state_dims = static_state_dims
         self.initial_state_space = initial_state_space
         self.n_degenerate_weights = 0
         #: Set to True to keep the last ``predict`` call's plan (with every planning step's particles) in ``last_plan``
@@ -333,6 +339,10 @@ class DualSMC(OffPolicyAlgorithm):
                     "DualSMC needs the true state's space: give the environment a `state_space` attribute (a Box) "
                     "or pass `state_space=` to DualSMC"
                 ) from error
+        if self.static_state_dims is None:
+            # has_attr first: a missing attribute would end a SubprocVecEnv's worker
+            has = self.env.has_attr("static_state_dims")
+            self.static_state_dims = tuple(self.env.get_attr("static_state_dims")[0]) if has else ()
         if self.initial_state_space is None:
             try:
                 self.initial_state_space = self.env.get_attr("initial_state_space")[0]
@@ -344,6 +354,10 @@ class DualSMC(OffPolicyAlgorithm):
             raise ValueError(f"The state space must be a flat gymnasium.spaces.Box, got {self.state_space!r}")
         if not isinstance(self.action_space, spaces.Box):
             raise ValueError(f"DualSMC needs a continuous (Box) action space, got {self.action_space}")
+        static = () if self.static_state_dims is None else tuple(self.static_state_dims)
+        dim = self.state_space.shape[0]
+        if not all(isinstance(i, int | np.integer) and 0 <= i < dim for i in static) or len(set(static)) != len(static):
+            raise ValueError(f"static_state_dims must be distinct indices in [0, {dim}) of the state, got {static!r}")
         for name in ("n_particles", "resample_every", "top_m", "n_trajectories", "planning_horizon", "planner_resample_every"):
             value = getattr(self, name)
             if not isinstance(value, int | np.integer) or value < 1:
@@ -400,6 +414,7 @@ class DualSMC(OffPolicyAlgorithm):
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         policy_kwargs = {"state_space": self.state_space, "top_m": self.top_m, **self.policy_kwargs}
+        policy_kwargs["static_state_dims"] = tuple(int(i) for i in self.static_state_dims or ())
         if self.proposer_loss == "none" or self.filter_type == "lstm" or self.full_observation:
             policy_kwargs["use_proposer"] = False
         if self.filter_type == "lstm":

@@ -68,6 +68,8 @@ class DualSMCPolicy(BasePolicy):
         read besides the state itself (0: the state only, as the paper; see :class:`StateNormalizer`)
     :param fourier_networks: which of the state-reading networks get those features: any of ``"observation_model"``
         (Z's head), ``"transition_model"``, ``"critic"``, ``"actor"``; the others read the normalised state only
+    :param static_state_dims: indices of the state components that stay constant within an episode: T keeps them
+        (see :class:`TransitionModel`)
     :param optimizer_class: the optimizer of all networks (one parameter group)
     :param optimizer_kwargs: extra arguments of the optimizer (Adam defaults to ``fused=True``)
     """
@@ -91,6 +93,7 @@ class DualSMCPolicy(BasePolicy):
         n_critics: int = 2,
         state_fourier_frequencies: int = 0,
         fourier_networks: tuple[str, ...] | list[str] = FOURIER_NETWORKS,
+        static_state_dims: tuple[int, ...] | list[int] = (),
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
@@ -106,6 +109,7 @@ class DualSMCPolicy(BasePolicy):
             raise ValueError("DualSMCPolicy needs the state space (a gymnasium.spaces.Box)")
         self.image_key, self.vector_keys = self._split_observation_space(observation_space)
         self.state_space = state_space
+        self.static_state_dims = tuple(int(i) for i in static_state_dims)
         self.top_m = top_m
         self.net_arch = self._resolve_net_arch(net_arch)
         self.observation_feature_dim = observation_feature_dim
@@ -209,7 +213,9 @@ class DualSMCPolicy(BasePolicy):
             if self.use_lstm_filter
             else None
         )
-        self.transition_model = TransitionModel(normalizer_of("transition_model"), action_dim, arch["transition"])
+        self.transition_model = TransitionModel(
+            normalizer_of("transition_model"), action_dim, arch["transition"], self.static_state_dims
+        )
         self.critic = TwinCritic(normalizer_of("critic"), action_dim, arch["critic"], self.n_critics)
         self.critic_target = copy.deepcopy(self.critic)
         self.critic_target.requires_grad_(False)
@@ -248,6 +254,7 @@ class DualSMCPolicy(BasePolicy):
             n_critics=self.n_critics,
             state_fourier_frequencies=self.state_fourier_frequencies,
             fourier_networks=self.fourier_networks,
+            static_state_dims=self.static_state_dims,
         )
         return data
 
