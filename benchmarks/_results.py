@@ -1,8 +1,39 @@
-"""Shared by the benchmark scripts: print a result table and merge it into a JSON file under a label."""
+"""Shared by the benchmark scripts: print a result table and merge it into a JSON file under a label; the speed
+benchmarks' model at the paper's floor-positioning sizes."""
 
 import json
+import os
+import platform
 from pathlib import Path
 from typing import Any
+
+#: The paper's floor-positioning sizes (K, N, M, H and the batch) at which the speed targets are stated.
+PAPER_FLOOR_SIZES = {"n_particles": 100, "n_trajectories": 30, "top_m": 3, "planning_horizon": 10, "batch_size": 64}
+
+
+def paper_sizes_model(n_envs: int, seed: int, kwargs: dict[str, Any], device: str = "cpu") -> Any:
+    """
+    DualSMC on FloorPositioning-v0 at :data:`PAPER_FLOOR_SIZES` with ``n_envs`` envs acted for in one batch and one
+    gradient update per env step, its buffer filled by 1,000 steps of random actions (no update yet).
+    """
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_dualsmc import DualSMC
+
+    env = make_vec_env("FloorPositioning-v0", n_envs=n_envs, seed=seed)
+    model = DualSMC(
+        "MlpPolicy", env, learning_starts=1000, gradient_steps=-1, seed=seed, device=device, **PAPER_FLOOR_SIZES, **kwargs
+    )
+    model.learn(1000)  # fill the buffer (random actions, no updates) and set up the logger
+    return model
+
+
+def machine(library: str = "torch") -> str:
+    """The machine in one line: processor, cores, and the version of ``library``."""
+    import importlib
+
+    version = importlib.import_module(library).__version__
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {library} {version}"
 
 
 def write_labelled(results: dict[str, Any], label: str, out: str | Path, width: int = 20) -> None:

@@ -21,11 +21,10 @@ Results are printed and merged into the JSON file under ``--label``.
 import argparse
 import math
 import os
-import platform
 import time
 from pathlib import Path
 
-from _results import write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
+from _results import machine, write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -45,7 +44,6 @@ def main() -> None:
 
     import dualsmc_envs.light_dark as ld
     import gymnasium as gym
-    import mujoco
     import numpy as np
 
     ld.register()
@@ -113,7 +111,7 @@ def main() -> None:
     results["repeats"] = args.repeats
     results["cpu"] = cpu
     results["load_average_before_after"] = [round(load_before[0], 2), round(os.getloadavg()[0], 2)]
-    results["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, mujoco {mujoco.__version__}"
+    results["machine"] = machine("mujoco")
     results["date"] = time.strftime("%Y-%m-%d %H:%M")
     write_labelled(results, args.label, args.out, width=28)
 

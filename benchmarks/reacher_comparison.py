@@ -47,53 +47,58 @@ def _config(algo: str) -> dict[str, Any]:
     return config
 
 
-def _make_model(method: str, seed: int) -> tuple[Any, Any]:
+def _algo(method: str) -> str:
+    """The zoo algorithm of a method: SMCP with full observation is DualSMC planning on the true state."""
+    return "dualsmc" if method in ("dualsmc", "smcp_full") else method
+
+
+def _algo_class(method: str) -> Any:
+    from sb3_dualsmc import zoo
+
+    return zoo.register()[_algo(method)]  # the zoo's algorithm table, with DualSMC in it
+
+
+def _wrapper(method: str) -> Any:
     from dualsmc_envs import FullyObserved
-    from rl_zoo3.utils import ALGOS
+
+    return FullyObserved if method == "smcp_full" else None
+
+
+def _make_model(method: str, seed: int) -> Any:
     from stable_baselines3.common.env_util import make_vec_env
 
-    from sb3_dualsmc import DualSMC, zoo
+    from sb3_dualsmc import zoo
 
-    zoo.register()
-    algo = "dualsmc" if method in ("dualsmc", "smcp_full") else method
-    config = _config(algo)
+    config = _config(_algo(method))
     policy, n_envs = config.pop("policy"), int(config.pop("n_envs", 1))
-    wrapper = FullyObserved if method == "smcp_full" else None
-    env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed, wrapper_class=wrapper)
+    env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed, wrapper_class=_wrapper(method))
     if method == "smcp_full":
         config["full_observation"] = True
-    cls = DualSMC if algo == "dualsmc" else ALGOS[algo]
-    return cls(policy, env, seed=seed, verbose=0, **zoo.constructor_kwargs(config, env.action_space.shape[0])), wrapper
+    kwargs = zoo.constructor_kwargs(config, env.action_space.shape[0])
+    return _algo_class(method)(policy, env, seed=seed, verbose=0, **kwargs)
 
 
 def train(method: str, seed: int, args: argparse.Namespace) -> None:
-    from dualsmc_envs import FullyObserved
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
-
-    from sb3_dualsmc import DualSMC, zoo
 
     run_dir = Path(args.runs_dir) / f"{method}_seed{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt, buffer_path, record_path = run_dir / "model.zip", run_dir / "replay_buffer.pkl", run_dir / "record.json"
     if ckpt.exists():
         record = json.loads(record_path.read_text())
-        algo = "dualsmc" if method in ("dualsmc", "smcp_full") else method
-        cls = DualSMC if algo == "dualsmc" else zoo.register()[algo]
-        wrapper = FullyObserved if method == "smcp_full" else None
-        n_envs = int(_config(algo).get("n_envs", 1))
-        env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed + 1000 * len(record["returns"]), wrapper_class=wrapper)
-        model = cls.load(ckpt, env=env)
+        n_envs = int(_config(_algo(method)).get("n_envs", 1))
+        seed_now = seed + 1000 * len(record["returns"])
+        env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed_now, wrapper_class=_wrapper(method))
+        model = _algo_class(method).load(ckpt, env=env)
         if buffer_path.exists():
             model.load_replay_buffer(buffer_path)
-        static = tuple(getattr(model, "static_state_dims", None) or ())
-        if static and "static_state_dims" not in record:  # a checkpoint from before T kept the target static
-            record["static_state_dims"] = {"dims": list(static), "from_episode": len(record["returns"])}
     else:
-        model, _ = _make_model(method, seed)
+        model = _make_model(method, seed)
         record = {"method": method, "seed": seed, "returns": [], "train_seconds": 0.0}
-        if getattr(model, "static_state_dims", None):
-            record["static_state_dims"] = {"dims": list(model.static_state_dims), "from_episode": 0}
+    static = list(getattr(model, "static_state_dims", None) or ())
+    if static and "static_state_dims" not in record:  # from the start, or from a resume of an older checkpoint
+        record["static_state_dims"] = {"dims": static, "from_episode": len(record["returns"])}
 
     class Returns(BaseCallback):
         def _on_step(self) -> bool:
@@ -127,20 +132,16 @@ def held_out_returns(method: str, run_dir: Path, record: dict[str, Any], episode
     if cached and cached["at_episodes"] == len(record["returns"]) and cached["episodes"] == episodes:
         return cached
     import gymnasium as gym
-    from dualsmc_envs import FullyObserved
-    from sb3_contrib import RecurrentPPO
-    from stable_baselines3 import SAC
 
-    from sb3_dualsmc import DualSMC
     from sb3_dualsmc.common.evaluation import evaluate_pomdp
 
-    classes = {"dualsmc": DualSMC, "smcp_full": DualSMC, "sac": SAC, "ppo_lstm": RecurrentPPO}
-    load_kwargs = {"buffer_size": 1} if classes[method] is not RecurrentPPO else {}
-    model = classes[method].load(run_dir / "model.zip", device="cpu", **load_kwargs)
+    load_kwargs = {"buffer_size": 1} if method != "ppo_lstm" else {}  # off-policy: no replay buffer needed to act
+    model = _algo_class(method).load(run_dir / "model.zip", device="cpu", **load_kwargs)
+    wrapper = _wrapper(method)
 
     def make_env() -> gym.Env:
         env = gym.make(ENV_ID)
-        return FullyObserved(env) if method == "smcp_full" else env
+        return wrapper(env) if wrapper is not None else env
 
     result = {"at_episodes": len(record["returns"]), "episodes": episodes}
     for mode, deterministic in (("stochastic", False), ("deterministic", True)):

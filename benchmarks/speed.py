@@ -16,14 +16,13 @@ under ``--label`` (the first working version's figures are kept there under "bas
 import argparse
 import json
 import os
-import platform
 import resource
 import time
 from pathlib import Path
 
 import numpy as np
 import torch as th
-from _results import write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
+from _results import machine, paper_sizes_model, write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
 
 
 def rss_mb() -> float:
@@ -62,22 +61,7 @@ def main() -> None:
     if args.threads:
         th.set_num_threads(args.threads)
 
-    from stable_baselines3.common.env_util import make_vec_env
-
-    from sb3_dualsmc import DualSMC
-
-    sizes = {"n_particles": 100, "n_trajectories": 30, "top_m": 3, "planning_horizon": 10, "batch_size": 64}
-    model = DualSMC(
-        "MlpPolicy",
-        make_vec_env("FloorPositioning-v0", n_envs=args.n_envs, seed=args.seed),
-        learning_starts=1000,
-        gradient_steps=-1,
-        seed=args.seed,
-        device=args.device,
-        **sizes,
-        **json.loads(args.kwargs),
-    )
-    model.learn(1000)  # fill the buffer (random actions, no updates) and set up the logger
+    model = paper_sizes_model(args.n_envs, args.seed, json.loads(args.kwargs), args.device)
     env = model.get_env()
     obs = env.reset()
     state = model.predict(obs)[1]
@@ -106,7 +90,7 @@ def main() -> None:
             trace.append(round(rss_mb(), 1))
         results["rss_mb_trace"] = trace
     results["peak_rss_mb"] = peak_rss_mb()
-    results["machine"] = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {th.__version__}"
+    results["machine"] = machine()
     results["threads"] = th.get_num_threads()
     results["seed"] = args.seed
     results["kwargs"] = json.loads(args.kwargs)

@@ -14,14 +14,12 @@ at each step or update, e.g. ``parallel_update``). One gradient update per env s
 
 import argparse
 import json
-import os
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
 import torch as th
-from _results import write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
+from _results import machine, paper_sizes_model, write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
 
 
 def main() -> None:
@@ -39,24 +37,10 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
-    from stable_baselines3.common.env_util import make_vec_env
-
-    from sb3_dualsmc import DualSMC
-
     values = [json.loads(v) for v in args.values]
-    sizes = {"n_particles": 100, "n_trajectories": 30, "top_m": 3, "planning_horizon": 10, "batch_size": 64}
-    model = DualSMC(
-        "MlpPolicy",
-        make_vec_env("FloorPositioning-v0", n_envs=args.n_envs, seed=args.seed),
-        learning_starts=1000,
-        gradient_steps=-1,
-        seed=args.seed,
-        **sizes,
-        **json.loads(args.kwargs),
-    )
+    model = paper_sizes_model(args.n_envs, args.seed, json.loads(args.kwargs))
     if not hasattr(model, args.attribute):
         raise SystemExit(f"DualSMC has no attribute {args.attribute!r}")
-    model.learn(1000)  # fill the buffer with random actions
     model.learning_starts = 0
     model.learn(10 * args.n_envs, reset_num_timesteps=False)  # warm-up
     rounds: dict[str, list[float]] = {json.dumps(v): [] for v in values}
@@ -75,7 +59,7 @@ def main() -> None:
         "threads": args.threads,
         "chunk_steps": args.chunk_steps,
         "kwargs": json.loads(args.kwargs),
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {th.__version__}",
+        "machine": machine(),
         "seed": args.seed,
         "date": time.strftime("%Y-%m-%d %H:%M"),
     }

@@ -491,7 +491,7 @@ class TransitionModel(nn.Module):
         actions = actions.expand(*states.shape[:-1], actions.shape[-1])
         out = self.net(th.cat([self.normalizer.features(states), actions], dim=-1))
         d = self.state_dim
-        mean = out[..., :d] * self.dynamic_mask.to(out.dtype) if self.static_dims else out[..., :d]
+        mean = out[..., :d] * self.dynamic_mask if self.static_dims else out[..., :d]  # float32: OutputLinear
         return mean, th.clamp(out[..., d : 2 * d], LOG_STD_MIN, LOG_STD_MAX), out[..., 2 * d]
 
     def log_prob(self, states: th.Tensor, actions: th.Tensor, next_states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -515,7 +515,7 @@ class TransitionModel(nn.Module):
         mean, log_std, reward = self(states, actions)
         noise = th.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
         if self.static_dims:
-            noise = noise * self.dynamic_mask.to(noise.dtype)
+            noise = noise * self.dynamic_mask
         return self.normalizer.clamp(states + mean + th.exp(log_std) * noise), reward
 
 

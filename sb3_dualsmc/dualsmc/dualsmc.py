@@ -327,27 +327,26 @@ class DualSMC(OffPolicyAlgorithm):
             self._setup_model()
 
     # --- set-up ----------------------------------------------------------------------------------------------
-    def _read_env_spaces(self) -> None:
+    def _env_attr(self, name: str) -> Any:
+        """The environment's attribute ``name`` (of its first env), or None if it has none. ``has_attr`` first: asking
+        a ``SubprocVecEnv`` for a missing attribute ends its worker."""
         assert self.env is not None
+        return self.env.get_attr(name)[0] if self.env.has_attr(name) else None
+
+    def _read_env_spaces(self) -> None:
         if not isinstance(self.action_space, spaces.Box):
             raise ValueError(f"DualSMC needs a continuous (Box) action space, got {self.action_space}")
         if self.state_space is None:
-            try:
-                self.state_space = self.env.get_attr("state_space")[0]
-            except AttributeError as error:
+            self.state_space = self._env_attr("state_space")
+            if self.state_space is None:
                 raise ValueError(
                     "DualSMC needs the true state's space: give the environment a `state_space` attribute (a Box) "
                     "or pass `state_space=` to DualSMC"
-                ) from error
+                )
         if self.static_state_dims is None:
-            # has_attr first: a missing attribute would end a SubprocVecEnv's worker
-            has = self.env.has_attr("static_state_dims")
-            self.static_state_dims = tuple(self.env.get_attr("static_state_dims")[0]) if has else ()
+            self.static_state_dims = tuple(self._env_attr("static_state_dims") or ())
         if self.initial_state_space is None:
-            try:
-                self.initial_state_space = self.env.get_attr("initial_state_space")[0]
-            except AttributeError:
-                self.initial_state_space = None
+            self.initial_state_space = self._env_attr("initial_state_space")
 
     def _validate_hyperparameters(self) -> None:
         if not isinstance(self.state_space, spaces.Box) or len(self.state_space.shape) != 1:
@@ -414,7 +413,7 @@ class DualSMC(OffPolicyAlgorithm):
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         policy_kwargs = {"state_space": self.state_space, "top_m": self.top_m, **self.policy_kwargs}
-        policy_kwargs["static_state_dims"] = tuple(int(i) for i in self.static_state_dims or ())
+        policy_kwargs["static_state_dims"] = self.static_state_dims or ()
         if self.proposer_loss == "none" or self.filter_type == "lstm" or self.full_observation:
             policy_kwargs["use_proposer"] = False
         if self.filter_type == "lstm":
