@@ -101,6 +101,11 @@ def main() -> None:
         help="attributes to set on the resumed model, as JSON (recorded in the curve's 'changes' with the step)",
     )
     parser.add_argument("--out", default=None, help="curve JSON (default benchmarks/results/floor_positioning_seed<S>.json)")
+    parser.add_argument(
+        "--keep-checkpoints",
+        action="store_true",
+        help="also keep every chunk's model as RUN/model_<steps>.zip (for benchmarks/select_checkpoint.py)",
+    )
     args = parser.parse_args()
     if args.threads:
         th.set_num_threads(args.threads)
@@ -178,6 +183,8 @@ def main() -> None:
         if point["success_rate"] >= max(p["success_rate"] for p in record["curve"]):
             model.save(run_dir / "best_model.zip")  # the best by curve success so far (the zoo's best_model.zip)
         model.save(ckpt)
+        if args.keep_checkpoints:
+            model.save(run_dir / f"model_{model.num_timesteps}.zip")
         model.save_replay_buffer(buffer_path)
         curve_path.write_text(json.dumps(record, indent=1))
         out.write_text(json.dumps(record, indent=1))
