@@ -12,6 +12,7 @@ held-out figures.
 """
 
 import argparse
+import inspect
 import json
 from pathlib import Path
 
@@ -47,8 +48,10 @@ def main() -> None:
     record = json.loads(Path(args.results).read_text()) if args.results else {}
     # attributes the run changed on resume (floor_positioning.py --change-on-resume), by the step they were changed at
     changes = {c["env_steps"]: {k: v for k, v in c.items() if k != "env_steps"} for c in record.get("changes", [])}
+    # only what DualSMC takes (a change may also set a derived attribute, e.g. target_entropy_value with target_entropy)
+    accepted = set(inspect.signature(DualSMC.__init__).parameters)
     for changed in changes.values():
-        config.update(changed)
+        config.update({k: v for k, v in changed.items() if k in accepted})
     (run_dir / args.env / "config.yml").write_text(yaml.dump(dict(sorted(config.items()))))
     lines = [
         f"# DualSMC on {args.env}",
