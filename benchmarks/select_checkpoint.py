@@ -3,7 +3,7 @@ Choose among saved checkpoints on validation episodes (seeds disjoint from the 1
 the chosen one's held-out figures are not inflated by the choice.
 
     python benchmarks/select_checkpoint.py --models RUN/model_100000.zip RUN/model_105000.zip ... [--episodes 200]
-        [--mode stochastic] [--out benchmarks/results/floor_selection.json]
+        [--mode stochastic] [--planner-entropy-coef auto|FLOAT] [--out benchmarks/results/floor_selection.json]
 
 Prints, per checkpoint, validation success, mean steps of the successes and false-target rate, and names the best:
 the highest success, ties broken by fewer steps.
@@ -23,6 +23,11 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--mode", choices=["stochastic", "deterministic"], default="stochastic")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument(
+        "--planner-entropy-coef",
+        default=None,
+        help="act with this weight of -log pi in the planner instead of the model's own (\"auto\": the critic's alpha)",
+    )
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "floor_selection.json"))
     args = parser.parse_args()
 
@@ -35,6 +40,9 @@ def main() -> None:
     rows = []
     for path in args.models:
         model = DualSMC.load(path, device="cpu")
+        if args.planner_entropy_coef is not None:
+            coef = args.planner_entropy_coef
+            model.planner_entropy_coef = coef if coef == "auto" else float(coef)
         result = evaluate_pomdp(
             model,
             args.env,
@@ -48,16 +56,19 @@ def main() -> None:
             "mean_steps": result.mean_steps,
             "false_target_rate": result.false_target_rate,
             "mean_rmse": result.mean_rmse,
+            "planner_alpha": float(model._planner_alpha()),  # the weight of -log pi in the planner's advantage
         }
         rows.append(row)
         print(
             f"{path}: success {100 * row['success_rate']:.1f} %, steps {row['mean_steps']:.1f}, "
-            f"false target {100 * row['false_target_rate']:.1f} %",
+            f"false target {100 * row['false_target_rate']:.1f} %, planner alpha {row['planner_alpha']:.3f}",
             flush=True,
         )
     best = max(rows, key=lambda r: (r["success_rate"], -r["mean_steps"]))
     print(f"best on {args.episodes} validation episodes ({args.mode}): {best['model']}")
     record = {"env": args.env, "episodes": args.episodes, "mode": args.mode, "seed_offset": VALIDATION_SEED_OFFSET}
+    if args.planner_entropy_coef is not None:
+        record["planner_entropy_coef"] = args.planner_entropy_coef
     Path(args.out).write_text(json.dumps({**record, "checkpoints": rows, "best": best["model"]}, indent=1))
 
 

@@ -1,6 +1,7 @@
 batch_size: 64
 buffer_size: 100000
 discriminator_negatives: 16
+discriminator_uniform_negatives: 16
 exploration_episodes: 0.2
 gamma: 0.95
 gradient_steps: 1
@@ -20,7 +21,7 @@ policy_kwargs: dict(state_fourier_frequencies=5, fourier_networks=('transition_m
 proposer_fraction: 0.3
 proposer_loss: density
 resample_every: 8
-target_entropy: 0.0
+target_entropy: auto
 tau: 0.005
 top_m: 3
 train_freq: 1
