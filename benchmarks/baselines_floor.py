@@ -8,12 +8,15 @@ zoo_configs/ppo_lstm.yml) and evaluated with the same held-out protocol as DualS
 
 Training stops at the budget (or at the config's n_timesteps); the result (success, steps, false-target rate,
 training wall-clock, env steps) is printed and written to benchmarks/results/baseline_floor_<algo>_seed<S>.json.
+With ``--run-dir DIR`` training is resumable: every ``--chunk-seconds`` of training it saves the model (and SAC's
+replay buffer) and the wall-clock spent so far into DIR; the same command resumes there and counts the budget on.
 SAC sees the last ``frame_stack`` observations (VecFrameStack while training; the same stack, kept per episode, when
 evaluated through ``predict``'s state).
 """
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -47,6 +50,8 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=1000)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", default=None)
+    parser.add_argument("--run-dir", default=None, help="checkpoint folder: resumable training (model, buffer, wall-clock)")
+    parser.add_argument("--chunk-seconds", type=float, default=600.0, help="training wall-clock between checkpoints")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
@@ -64,14 +69,37 @@ def main() -> None:
     policy = config.pop("policy")
     n_envs = int(config.pop("n_envs", 1))
     frame_stack = int(config.pop("frame_stack", 1))
-    env = make_vec_env(args.env, n_envs=n_envs, seed=args.seed)
+    run_dir = Path(args.run_dir) if args.run_dir else None
+    progress_path = run_dir / "progress.json" if run_dir else None
+    progress = json.loads(progress_path.read_text()) if progress_path and progress_path.exists() else None
+    resumes = progress["resumes"] + 1 if progress else 0
+    env = make_vec_env(args.env, n_envs=n_envs, seed=args.seed + resumes)  # fresh episodes on each resume
     if frame_stack > 1:
         env = VecFrameStack(env, frame_stack)
     config = zoo.constructor_kwargs(config, env.action_space.shape[0])
-    model = ALGOS[args.algo](policy, env, seed=args.seed, verbose=0, **config)
-    start = time.perf_counter()
-    model.learn(n_timesteps, callback=WallClockBudget(args.budget_seconds))
-    train_seconds = time.perf_counter() - start
+    algo_class = ALGOS[args.algo]
+    if progress:
+        model = algo_class.load(run_dir / "model.zip", env=env)
+        if (run_dir / "replay_buffer.pkl").exists():
+            model.load_replay_buffer(run_dir / "replay_buffer.pkl")
+        train_seconds = float(progress["train_seconds"])
+        print(f"resumed at {model.num_timesteps} env steps, {train_seconds:.0f} s of training")
+    else:
+        model = algo_class(policy, env, seed=args.seed, verbose=0, **config)
+        train_seconds = 0.0
+    while train_seconds < args.budget_seconds and model.num_timesteps < n_timesteps:
+        seconds = min(args.chunk_seconds if run_dir else math.inf, args.budget_seconds - train_seconds)
+        start = time.perf_counter()
+        model.learn(n_timesteps - model.num_timesteps, callback=WallClockBudget(seconds), reset_num_timesteps=False)
+        train_seconds += time.perf_counter() - start
+        if run_dir:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            model.save(run_dir / "model.zip")
+            if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
+                model.save_replay_buffer(run_dir / "replay_buffer.pkl")
+            state = {"train_seconds": round(train_seconds, 1), "env_steps": int(model.num_timesteps), "resumes": resumes}
+            progress_path.write_text(json.dumps(state))
+            print(json.dumps(state), flush=True)
 
     agent = FrameStackAgent(model, frame_stack) if frame_stack > 1 else model
     record: dict[str, Any] = {
