@@ -14,7 +14,9 @@ does not inflate its held-out figures; runs started before this (whose record ha
 first held-out episodes they were started with. Run the same command again to resume: it loads the checkpoint and
 continues the same curve. The curve is also written to ``--out`` (JSON) and plotted (PNG) beside it, with one held-out
 episode drawn like the paper's qualitative figure (``*_episode.png``).
-At ``--total-steps`` it evaluates on ``--final-episodes`` held-out episodes.
+At ``--total-steps`` it evaluates on ``--final-episodes`` held-out episodes. ``--change-on-resume`` changes attributes
+of a resumed model once; ``--schedule`` changes them when the run reaches given env steps (the shipped floor agent's
+recipe in one command: docs/results.md, "A narrower policy once learned").
 """
 
 import argparse
@@ -80,6 +82,22 @@ def plot_curve(curve: list[dict], path: Path, env_id: str = "FloorPositioning-v0
     plt.close(fig)
 
 
+def apply_changes(model, changes: dict, record: dict, scheduled: int | None = None) -> None:
+    """Set attributes of a DualSMC model mid-run (``--change-on-resume``, ``--schedule``), rebuild what was built from
+    them, and record the change in the curve's ``changes`` (with the env steps it was ``scheduled`` for, if any)."""
+    for key, value in changes.items():
+        if not hasattr(model, key):
+            raise ValueError(f"DualSMC has no attribute {key!r} to change")
+        setattr(model, key, value)
+    if changes:
+        # the learning-rate schedule, the filter and the planner were built from the loaded values
+        model._setup_lr_schedule()
+        model._setup_acting()
+        change = {"env_steps": int(model.num_timesteps), **({"scheduled": scheduled} if scheduled is not None else {})}
+        record.setdefault("changes", []).append({**change, **changes})
+        print(f"changed {changes}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="FloorPositioning-v0")
@@ -105,6 +123,12 @@ def main() -> None:
         "--keep-checkpoints",
         action="store_true",
         help="also keep every chunk's model as RUN/model_<steps>.zip (for benchmarks/select_checkpoint.py)",
+    )
+    parser.add_argument(
+        "--schedule",
+        default="{}",
+        help='changes to make when the run reaches given env steps, as JSON {"STEPS": {attribute: value}} (at chunk '
+        "ends, so STEPS should be multiples of --chunk; recorded in the curve's 'changes' like --change-on-resume)",
     )
     args = parser.parse_args()
     if args.threads:
@@ -142,16 +166,7 @@ def main() -> None:
         record = json.loads(curve_path.read_text())
         print(f"resumed at {model.num_timesteps} steps from {ckpt}")
         changes = json.loads(args.change_on_resume)
-        for key, value in changes.items():
-            if not hasattr(model, key):
-                raise ValueError(f"DualSMC has no attribute {key!r} to change")
-            setattr(model, key, value)
-        if changes:
-            # the learning-rate schedule, the filter and the planner were built from the loaded values
-            model._setup_lr_schedule()
-            model._setup_acting()
-            record.setdefault("changes", []).append({"env_steps": int(model.num_timesteps), **changes})
-            print(f"changed {changes}")
+        apply_changes(model, changes, record)
     else:
         env = make_vec_env(args.env, n_envs=args.n_envs, seed=args.seed, wrapper_class=wrapper)
         kwargs = zoo.constructor_kwargs(hyperparameters, env.action_space.shape[0])
@@ -162,7 +177,13 @@ def main() -> None:
     curve_seeds = record.get("curve_seed_offset", HELD_OUT_SEED_OFFSET)
     train_seconds = record["curve"][-1]["train_seconds"] if record["curve"] else 0.0
 
+    schedule = {int(steps): changes for steps, changes in json.loads(args.schedule).items()}
+    applied = {c["scheduled"] for c in record.get("changes", []) if "scheduled" in c}
     while model.num_timesteps < args.total_steps:
+        due = [steps for steps in schedule if steps <= model.num_timesteps and steps not in applied]
+        for steps in sorted(due):  # a change due at or before this point and not made yet (also after a resume)
+            apply_changes(model, schedule[steps], record, scheduled=steps)
+            applied.add(steps)
         steps = min(args.chunk, args.total_steps - model.num_timesteps)
         start = time.perf_counter()
         model.learn(steps, reset_num_timesteps=False, log_interval=10**9)

@@ -46,8 +46,9 @@ def main() -> None:
     model.save(path)
     config = zoo.config_entry(zoo.ALGO, args.env, ROOT / "zoo_configs")
     record = json.loads(Path(args.results).read_text()) if args.results else {}
-    # attributes the run changed on resume (floor_positioning.py --change-on-resume), by the step they were changed at
-    changes = {c["env_steps"]: {k: v for k, v in c.items() if k != "env_steps"} for c in record.get("changes", [])}
+    # attributes the run changed (floor_positioning.py --change-on-resume, --schedule), by the step they were changed at
+    bookkeeping = ("env_steps", "scheduled")
+    changes = {c["env_steps"]: {k: v for k, v in c.items() if k not in bookkeeping} for c in record.get("changes", [])}
     # only what DualSMC takes (a change may also set a derived attribute, e.g. target_entropy_value with target_entropy)
     accepted = set(inspect.signature(DualSMC.__init__).parameters)
     for changed in changes.values():
