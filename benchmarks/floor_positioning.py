@@ -83,16 +83,10 @@ def plot_curve(curve: list[dict], path: Path, env_id: str = "FloorPositioning-v0
 
 
 def apply_changes(model, changes: dict, record: dict, scheduled: int | None = None) -> None:
-    """Set attributes of a DualSMC model mid-run (``--change-on-resume``, ``--schedule``), rebuild what was built from
+    """Change hyperparameters of a DualSMC model mid-run (``--change-on-resume``, ``--schedule``), rebuild what was built from
     them, and record the change in the curve's ``changes`` (with the env steps it was ``scheduled`` for, if any)."""
-    for key, value in changes.items():
-        if not hasattr(model, key):
-            raise ValueError(f"DualSMC has no attribute {key!r} to change")
-        setattr(model, key, value)
     if changes:
-        # the learning-rate schedule, the filter and the planner were built from the loaded values
-        model._setup_lr_schedule()
-        model._setup_acting()
+        model.set_hyperparameters(**changes)  # validated; rebuilds the filter, the planner, the lr schedule, the α target
         change = {"env_steps": int(model.num_timesteps), **({"scheduled": scheduled} if scheduled is not None else {})}
         record.setdefault("changes", []).append({**change, **changes})
         print(f"changed {changes}")

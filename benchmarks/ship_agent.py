@@ -49,7 +49,7 @@ def main() -> None:
     # attributes the run changed (floor_positioning.py --change-on-resume, --schedule), by the step they were changed at
     bookkeeping = ("env_steps", "scheduled")
     changes = {c["env_steps"]: {k: v for k, v in c.items() if k not in bookkeeping} for c in record.get("changes", [])}
-    # only what DualSMC takes (a change may also set a derived attribute, e.g. target_entropy_value with target_entropy)
+    # only what DualSMC takes (older runs also recorded derived attributes, e.g. target_entropy_value)
     accepted = set(inspect.signature(DualSMC.__init__).parameters)
     for changed in changes.values():
         config.update({k: v for k, v in changed.items() if k in accepted})

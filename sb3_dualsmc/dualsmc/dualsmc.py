@@ -388,6 +388,8 @@ class DualSMC(OffPolicyAlgorithm):
             isinstance(self.planner_entropy_coef, int | float) and self.planner_entropy_coef >= 0
         ):
             raise ValueError(f"planner_entropy_coef must be 'auto' or a float >= 0, got {self.planner_entropy_coef!r}")
+        if self.target_entropy != "auto" and not isinstance(self.target_entropy, int | float):
+            raise ValueError(f"target_entropy must be 'auto' or a float, got {self.target_entropy!r}")
         if self.mixed_precision not in (True, False, "auto"):
             raise ValueError(f"mixed_precision must be True, False or 'auto', got {self.mixed_precision!r}")
         if self.parallel_update not in (True, False, "auto"):
@@ -474,6 +476,71 @@ class DualSMC(OffPolicyAlgorithm):
             )
         self.planner = SMCPlanner(self.n_trajectories, self.planning_horizon, self.planner_resample_every, self.resampling)
 
+    #: Hyperparameters that :meth:`set_hyperparameters` may change on a trained model: the ones that neither shape a
+    #: network nor a stored transition (the replay buffer holds K particles and the top-M per transition).
+    SETTABLE_HYPERPARAMETERS: ClassVar[tuple[str, ...]] = (
+        "learning_rate",
+        "batch_size",
+        "tau",
+        "target_entropy",
+        "planner_entropy_coef",
+        "proposer_loss",
+        "proposer_fraction",
+        "proposer_decay",
+        "density_bandwidth",
+        "discriminator_negatives",
+        "discriminator_uniform_negatives",
+        "resample_every",
+        "resampling",
+        "resample_threshold",
+        "n_trajectories",
+        "planning_horizon",
+        "planner_resample_every",
+        "exploration_episodes",
+        "mixed_precision",
+        "parallel_update",
+    )
+
+    def set_hyperparameters(self, **changes: Any) -> None:
+        """
+        Change hyperparameters of a (trained or loaded) model between calls to ``learn``, as a schedule would: e.g.
+        ``model.set_hyperparameters(target_entropy="auto")`` once both floors of FloorPositioning-v0 are learned
+        (docs/results.md). What was built from them is rebuilt (the filter, the planner, the learning-rate schedule,
+        the entropy target); what was learned is kept (the networks, the optimizer's moments, the entropy coefficient
+        α, the replay buffer). The new values are validated like the constructor's.
+
+        :param changes: hyperparameter names (see ``SETTABLE_HYPERPARAMETERS``) and their new values
+        """
+        unknown = sorted(set(changes) - set(self.SETTABLE_HYPERPARAMETERS))
+        if unknown:
+            raise ValueError(
+                f"Cannot change {unknown} on a built model (they shape a network or the replay buffer); "
+                f"settable: {list(self.SETTABLE_HYPERPARAMETERS)}"
+            )
+        loss = changes.get("proposer_loss", self.proposer_loss)
+        if (loss == "none") != (self.policy.proposer is None):
+            raise ValueError(
+                f"proposer_loss {loss!r} would add or remove the proposer network; only a switch between "
+                f"{[name for name in PROPOSER_LOSSES if name != 'none']} is possible on a model that has one"
+            )
+        old = {name: getattr(self, name) for name in changes}
+        for name, value in changes.items():
+            setattr(self, name, value)
+        try:
+            self._validate_hyperparameters()
+        except ValueError:
+            for name, value in old.items():
+                setattr(self, name, value)
+            raise
+        if "target_entropy" in changes:
+            self.target_entropy_value = self._target_entropy_value()
+        if "learning_rate" in changes:
+            self._setup_lr_schedule()
+        if "mixed_precision" in changes:
+            self._autocast_dtype = th.bfloat16 if self._use_mixed_precision() else None
+            self._planner_copies = None
+        self._setup_acting()
+
     def _use_mixed_precision(self) -> bool:
         if self.mixed_precision != "auto":
             return bool(self.mixed_precision)
@@ -485,9 +552,12 @@ class DualSMC(OffPolicyAlgorithm):
         except OSError:
             return False
 
+    def _target_entropy_value(self) -> float:
+        """The entropy target of the learned α: −|A| for ``"auto"`` (SAC's heuristic, the paper's code)."""
+        return -float(np.prod(self.action_space.shape)) if self.target_entropy == "auto" else float(self.target_entropy)
+
     def _setup_entropy(self) -> None:
-        action_dim = int(np.prod(self.action_space.shape))
-        self.target_entropy_value = -float(action_dim) if self.target_entropy == "auto" else float(self.target_entropy)
+        self.target_entropy_value = self._target_entropy_value()
         self.log_ent_coef: th.Tensor | None = None
         self.ent_coef_optimizer: th.optim.Optimizer | None = None
         if isinstance(self.ent_coef, str) and self.ent_coef.startswith("auto"):
