@@ -400,3 +400,21 @@ def test_the_shipped_agent_solves_held_out_episodes_out_of_the_box() -> None:
     result = evaluate_pomdp(model, ENV_ID, n_episodes=20, deterministic=True, batch_size=20)
     assert result.success_rate >= 0.3, result.summary()
     assert result.mean_steps <= 100, result.summary()
+
+
+def test_a_hyperparameter_schedule_runs_as_a_zoo_callback(tmp_path: Path) -> None:
+    """The floor recipe's schedule as the zoo's ``callback`` key (the form zoo_configs/dualsmc.yml shows)."""
+    entry = dict(yaml.safe_load((zoo.CONFIG_DIR / "dualsmc.yml").read_text())[ENV_ID])
+    entry["callback"] = [
+        {"sb3_dualsmc.common.callbacks.HyperparameterSchedule": {"schedule": {100: {"target_entropy": "auto"}}, "verbose": 1}}
+    ]
+    conf = tmp_path / "conf.yml"
+    conf.write_text(yaml.safe_dump({ENV_ID: entry}))
+    logs = tmp_path / "logs"
+    train = run(
+        "train", "--algo", "dualsmc", "--env", ENV_ID, "-n", "150", "-f", str(logs), "--seed", "0", "--num-threads", "1",
+        "--conf-file", str(conf), "-params", *TINY_DUALSMC,
+    )  # fmt: skip
+    assert "100 env steps: set {'target_entropy': 'auto'} (scheduled for 100)" in train.stdout
+    model = DualSMC.load(logs / "dualsmc" / f"{ENV_ID}_1" / f"{ENV_ID}.zip")
+    assert model.target_entropy == "auto" and model.target_entropy_value == -2.0  # the zoo entry's 0.0, changed

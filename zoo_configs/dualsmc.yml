@@ -39,6 +39,13 @@ FloorPositioning-v0:
   n_steps: 3
   # - a wider policy (target entropy 0 instead of -|A| = -2), so the planner's 30 proposals differ enough for Q to choose.
   target_entropy: 0.0
+  # Once both floors are learned the wide policy makes the planner wander, and the paper's -2 pays (97.6 % / 29.3 steps
+  # on 1,000 held-out episodes: docs/results.md, "A narrower policy once learned"). The shipped agent's whole recipe as
+  # a schedule (measured in resumed parts of one run, not yet from scratch in one go), to add to this entry:
+  # callback:
+  #   - sb3_dualsmc.common.callbacks.HyperparameterSchedule:
+  #       schedule: {90000: {proposer_loss: density}, 180000: {discriminator_uniform_negatives: 16},
+  #                  210000: {target_entropy: auto}}
   # An unbiased subsample of 16 + 16 of the K + K negatives in Z's loss (speed: docs/results.md, "Speed").
   discriminator_negatives: 16
 
