@@ -34,7 +34,7 @@ def main() -> None:
     import torch as th
 
     th.set_num_threads(args.threads)
-    import dualsmc_envs  # noqa: F401
+    from dualsmc_envs.floor_positioning import STEP_SIZE
 
     from sb3_dualsmc import DualSMC
 
@@ -59,7 +59,7 @@ def main() -> None:
                             th.as_tensor(before)[None], th.as_tensor(action[0], dtype=th.float32)[None]
                         )
                     predicted.append(float(mean.norm()))
-                    intended.append(float(0.05 * np.linalg.norm(np.clip(action[0], -1, 1))))
+                    intended.append(float(STEP_SIZE * np.linalg.norm(np.clip(action[0], -1, 1))))
                 if terminated:
                     success = True
                     break

@@ -82,16 +82,6 @@ def plot_curve(curve: list[dict], path: Path, env_id: str = "FloorPositioning-v0
     plt.close(fig)
 
 
-def apply_changes(model, changes: dict, record: dict, scheduled: int | None = None) -> None:
-    """Change hyperparameters of a DualSMC model mid-run (``--change-on-resume``, ``--schedule``), rebuild what was built from
-    them, and record the change in the curve's ``changes`` (with the env steps it was ``scheduled`` for, if any)."""
-    if changes:
-        model.set_hyperparameters(**changes)  # validated; rebuilds the filter, the planner, the lr schedule, the α target
-        change = {"env_steps": int(model.num_timesteps), **({"scheduled": scheduled} if scheduled is not None else {})}
-        record.setdefault("changes", []).append({**change, **changes})
-        print(f"changed {changes}")
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="FloorPositioning-v0")
@@ -121,8 +111,8 @@ def main() -> None:
     parser.add_argument(
         "--schedule",
         default="{}",
-        help='changes to make when the run reaches given env steps, as JSON {"STEPS": {attribute: value}} (at chunk '
-        "ends, so STEPS should be multiples of --chunk; recorded in the curve's 'changes' like --change-on-resume)",
+        help='changes to make when the run reaches given env steps, as JSON {"STEPS": {hyperparameter: value}} '
+        "(HyperparameterSchedule; recorded in the curve's 'changes' like --change-on-resume)",
     )
     args = parser.parse_args()
     if args.threads:
@@ -133,6 +123,7 @@ def main() -> None:
     from stable_baselines3.common.env_util import make_vec_env
 
     from sb3_dualsmc import DualSMC, zoo
+    from sb3_dualsmc.common.callbacks import HyperparameterSchedule
     from sb3_dualsmc.common.evaluation import HELD_OUT_SEED_OFFSET, VALIDATION_SEED_OFFSET, evaluate_pomdp
 
     wrapper = FullyObserved if args.full_observation else None
@@ -160,7 +151,10 @@ def main() -> None:
         record = json.loads(curve_path.read_text())
         print(f"resumed at {model.num_timesteps} steps from {ckpt}")
         changes = json.loads(args.change_on_resume)
-        apply_changes(model, changes, record)
+        if changes:
+            model.set_hyperparameters(**changes)  # validated; rebuilds the filter, the planner, the lr schedule, α's target
+            record.setdefault("changes", []).append({"env_steps": int(model.num_timesteps), **changes})
+            print(f"changed {changes}")
     else:
         env = make_vec_env(args.env, n_envs=args.n_envs, seed=args.seed, wrapper_class=wrapper)
         kwargs = zoo.constructor_kwargs(hyperparameters, env.action_space.shape[0])
@@ -171,16 +165,16 @@ def main() -> None:
     curve_seeds = record.get("curve_seed_offset", HELD_OUT_SEED_OFFSET)
     train_seconds = record["curve"][-1]["train_seconds"] if record["curve"] else 0.0
 
-    schedule = {int(steps): changes for steps, changes in json.loads(args.schedule).items()}
-    applied = {c["scheduled"] for c in record.get("changes", []) if "scheduled" in c}
+    # re-applies the changes already due when a resumed run starts; recorded in the curve once each
+    schedule = HyperparameterSchedule({int(steps): changes for steps, changes in json.loads(args.schedule).items()}, verbose=1)
+    recorded = {c["scheduled"] for c in record.get("changes", []) if "scheduled" in c}
     while model.num_timesteps < args.total_steps:
-        due = [steps for steps in schedule if steps <= model.num_timesteps and steps not in applied]
-        for steps in sorted(due):  # a change due at or before this point and not made yet (also after a resume)
-            apply_changes(model, schedule[steps], record, scheduled=steps)
-            applied.add(steps)
         steps = min(args.chunk, args.total_steps - model.num_timesteps)
         start = time.perf_counter()
-        model.learn(steps, reset_num_timesteps=False, log_interval=10**9)
+        model.learn(steps, callback=schedule, reset_num_timesteps=False, log_interval=10**9)
+        for step in (s for s in schedule.applied if s not in recorded):
+            record.setdefault("changes", []).append({"env_steps": step, "scheduled": step, **schedule.schedule[step]})
+            recorded.add(step)
         chunk_seconds = time.perf_counter() - start
         train_seconds += chunk_seconds
         result = evaluate_pomdp(model, make_env, n_episodes=args.eval_episodes, seed_offset=curve_seeds)

@@ -22,17 +22,15 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 GRID = 0.025
+N_X, N_Y = round(2.0 / GRID) + 1, round(1.0 / GRID)  # x on the lattice 0 … 2, y at half-steps (never on the middle wall)
 BANDS = ((60.0, 101.0), (25.0, 60.0), (1.0, 25.0))
 WIDTHS = (12, 7, 9, 11, 7, 12, 10, 10)
 
 
 def grid_states() -> np.ndarray:
-    """States on a ``GRID`` lattice over the building, off the middle wall, shape (S, 2) float32."""
-    xs = np.arange(0.0, 2.0 + 1e-9, GRID)
-    ys = np.arange(GRID / 2, 1.0, GRID)
-    x, y = np.meshgrid(xs, ys, indexing="ij")
-    states = np.stack([x, y], -1).reshape(-1, 2).astype(np.float32)
-    return states[np.abs(states[:, 1] - 0.5) > 0.01]
+    """States on a ``GRID`` lattice over the building, shape (N_X · N_Y, 2) float32, state ix · N_Y + iy."""
+    x, y = np.meshgrid(np.arange(N_X) * GRID, GRID / 2 + np.arange(N_Y) * GRID, indexing="ij")
+    return np.stack([x, y], -1).reshape(-1, 2).astype(np.float32)
 
 
 def grid_actions() -> np.ndarray:
@@ -46,23 +44,17 @@ def optimal_q(states: np.ndarray, actions: np.ndarray, gamma: float, iterations:
     """Q*(s, a) of the true dynamics by value iteration on the grid, shape (S, A)."""
     from dualsmc_envs.floor_positioning import FloorPositioningEnv
 
-    index = {tuple(np.round(s / GRID * 2).astype(int)): i for i, s in enumerate(states)}
-
     def snap(points: np.ndarray) -> np.ndarray:
-        # nearest grid state: x on the lattice, y at half-steps
-        ix = np.clip(np.round(points[:, 0] / GRID), 0, round(2.0 / GRID)).astype(int)
-        iy = np.clip(np.round((points[:, 1] - GRID / 2) / GRID), 0, round(1.0 / GRID) - 1).astype(int)
-        keys = zip(2 * ix, 2 * iy + 1, strict=True)
-        return np.array([index.get(k, -1) for k in keys])
+        """Index of the nearest grid state (see :func:`grid_states`)."""
+        ix = np.clip(np.round(points[:, 0] / GRID), 0, N_X - 1).astype(int)
+        iy = np.clip(np.round((points[:, 1] - GRID / 2) / GRID), 0, N_Y - 1).astype(int)
+        return ix * N_Y + iy
 
     successors, rewards, dones = [], [], []
     for a in actions:
         nxt = FloorPositioningEnv.move(states, np.broadcast_to(a, states.shape))
         r, d = FloorPositioningEnv.reward_and_done(nxt)
-        j = snap(nxt)
-        if (j < 0).any():
-            raise RuntimeError("a successor fell off the grid")
-        successors.append(j)
+        successors.append(snap(nxt))
         rewards.append(r)
         dones.append(d)
     successors, rewards, dones = np.stack(successors, 1), np.stack(rewards, 1), np.stack(dones, 1)

@@ -42,7 +42,7 @@ def main() -> None:
         model = DualSMC.load(path, device="cpu")
         if args.planner_entropy_coef is not None:
             coef = args.planner_entropy_coef
-            model.planner_entropy_coef = coef if coef == "auto" else float(coef)
+            model.set_hyperparameters(planner_entropy_coef=coef if coef == "auto" else float(coef))
         result = evaluate_pomdp(
             model,
             args.env,

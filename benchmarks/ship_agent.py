@@ -12,7 +12,6 @@ held-out figures.
 """
 
 import argparse
-import inspect
 import json
 from pathlib import Path
 
@@ -49,10 +48,9 @@ def main() -> None:
     # attributes the run changed (floor_positioning.py --change-on-resume, --schedule), by the step they were changed at
     bookkeeping = ("env_steps", "scheduled")
     changes = {c["env_steps"]: {k: v for k, v in c.items() if k not in bookkeeping} for c in record.get("changes", [])}
-    # only what DualSMC takes (older runs also recorded derived attributes, e.g. target_entropy_value)
-    accepted = set(inspect.signature(DualSMC.__init__).parameters)
+    # only hyperparameters (older runs also recorded derived attributes, e.g. target_entropy_value)
     for changed in changes.values():
-        config.update({k: v for k, v in changed.items() if k in accepted})
+        config.update({k: v for k, v in changed.items() if k in DualSMC.SETTABLE_HYPERPARAMETERS})
     (run_dir / args.env / "config.yml").write_text(yaml.dump(dict(sorted(config.items()))))
     lines = [
         f"# DualSMC on {args.env}",

@@ -53,6 +53,19 @@ def test_structural_or_invalid_changes_are_refused_and_leave_the_model_as_it_was
     assert model.target_entropy == 0.0
 
 
+def test_a_model_without_a_proposer_takes_changes_that_do_not_touch_it() -> None:
+    from dualsmc_envs import FullyObserved
+    from stable_baselines3.common.env_util import make_vec_env
+
+    env = make_vec_env(ENV_ID, n_envs=1, seed=0, wrapper_class=FullyObserved)
+    model = DualSMC("MlpPolicy", env, seed=0, full_observation=True, **TINY)  # proposer_loss "adversarial", no P
+    assert model.policy.proposer is None
+    model.set_hyperparameters(tau=0.01, target_entropy="auto")
+    assert model.tau == 0.01 and model.target_entropy_value == -2.0
+    model.set_hyperparameters(proposer_loss="density")  # moot without P (full observation): accepted, nothing built
+    assert model.policy.proposer is None
+
+
 class _Record(BaseCallback):
     """Records planner_entropy_coef at every step (after the schedule, which comes first in the list)."""
 

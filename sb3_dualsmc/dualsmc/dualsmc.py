@@ -416,7 +416,7 @@ class DualSMC(OffPolicyAlgorithm):
         self.set_random_seed(self.seed)
         policy_kwargs = {"state_space": self.state_space, "top_m": self.top_m, **self.policy_kwargs}
         policy_kwargs["static_state_dims"] = self.static_state_dims or ()
-        if self.proposer_loss == "none" or self.filter_type == "lstm" or self.full_observation:
+        if not self._uses_proposer():
             policy_kwargs["use_proposer"] = False
         if self.filter_type == "lstm":
             policy_kwargs["use_lstm_filter"] = True
@@ -444,6 +444,13 @@ class DualSMC(OffPolicyAlgorithm):
             )
         self._convert_train_freq()
         self._setup_entropy()
+        self._setup_autocast()
+
+    def _uses_proposer(self) -> bool:
+        """Whether the filter has a proposer P: not without a proposer loss, nor for the LSTM filter or full observation."""
+        return not (self.proposer_loss == "none" or self.filter_type == "lstm" or self.full_observation)
+
+    def _setup_autocast(self) -> None:
         self._autocast_dtype = th.bfloat16 if self._use_mixed_precision() else None
 
     def _setup_acting(self) -> None:
@@ -517,17 +524,16 @@ class DualSMC(OffPolicyAlgorithm):
                 f"Cannot change {unknown} on a built model (they shape a network or the replay buffer); "
                 f"settable: {list(self.SETTABLE_HYPERPARAMETERS)}"
             )
-        loss = changes.get("proposer_loss", self.proposer_loss)
-        if (loss == "none") != (self.policy.proposer is None):
-            raise ValueError(
-                f"proposer_loss {loss!r} would add or remove the proposer network; only a switch between "
-                f"{[name for name in PROPOSER_LOSSES if name != 'none']} is possible on a model that has one"
-            )
         old = {name: getattr(self, name) for name in changes}
         for name, value in changes.items():
             setattr(self, name, value)
         try:
             self._validate_hyperparameters()
+            if "proposer_loss" in changes and self._uses_proposer() != (self.policy.proposer is not None):
+                raise ValueError(
+                    f"proposer_loss {self.proposer_loss!r} would add or remove the proposer network; only a switch between "
+                    f"{[name for name in PROPOSER_LOSSES if name != 'none']} is possible on a model that has one"
+                )
         except ValueError:
             for name, value in old.items():
                 setattr(self, name, value)
@@ -537,8 +543,7 @@ class DualSMC(OffPolicyAlgorithm):
         if "learning_rate" in changes:
             self._setup_lr_schedule()
         if "mixed_precision" in changes:
-            self._autocast_dtype = th.bfloat16 if self._use_mixed_precision() else None
-            self._planner_copies = None
+            self._setup_autocast()
         self._setup_acting()
 
     def _use_mixed_precision(self) -> bool:
