@@ -6,8 +6,9 @@ zoo_configs/ppo_lstm.yml) and evaluated with the same held-out protocol as DualS
     python benchmarks/baselines_floor.py --algo sac --budget-seconds 3600 --seed 0 [--eval-episodes 1000] [--threads 1]
     python benchmarks/baselines_floor.py --algo ppo_lstm --budget-seconds 3600 --seed 0
 
-Training stops at the budget (or at the config's n_timesteps); the result (success, steps, false-target rate,
-training wall-clock, env steps) is printed and written to benchmarks/results/baseline_floor_<algo>_seed<S>.json.
+Training stops at the budget (or at the config's n_timesteps, or ``--max-steps``); the result (success, steps,
+false-target rate, training wall-clock, env steps) is printed and written to
+benchmarks/results/baseline_floor_<algo>_seed<S>.json.
 With ``--run-dir DIR`` training is resumable: every ``--chunk-seconds`` of training it saves the model (and SAC's
 replay buffer) and the wall-clock spent so far into DIR; the same command resumes there and counts the budget on.
 SAC sees the last ``frame_stack`` observations (VecFrameStack while training; the same stack, kept per episode, when
@@ -52,6 +53,7 @@ def main() -> None:
     parser.add_argument("--out", default=None)
     parser.add_argument("--run-dir", default=None, help="checkpoint folder: resumable training (model, buffer, wall-clock)")
     parser.add_argument("--chunk-seconds", type=float, default=600.0, help="training wall-clock between checkpoints")
+    parser.add_argument("--max-steps", type=int, default=None, help="env-step cap (default: the config's n_timesteps)")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
@@ -66,6 +68,8 @@ def main() -> None:
 
     config = zoo.config_entry(args.algo, args.env, ROOT / "zoo_configs")
     n_timesteps = int(config.pop("n_timesteps"))
+    if args.max_steps is not None:
+        n_timesteps = args.max_steps
     policy = config.pop("policy")
     n_envs = int(config.pop("n_envs", 1))
     frame_stack = int(config.pop("frame_stack", 1))
@@ -110,6 +114,7 @@ def main() -> None:
         "frame_stack": frame_stack,
         "n_envs": n_envs,
         "budget_seconds": args.budget_seconds,
+        "max_steps": n_timesteps,
         "train_seconds": round(train_seconds, 1),
         "env_steps": int(model.num_timesteps),
         "threads": args.threads,

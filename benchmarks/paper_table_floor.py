@@ -6,6 +6,12 @@ plus the row's options) and evaluated with the held-out protocol.
     python benchmarks/paper_table_floor.py --seeds 0 1 2 --total-steps 60000 [--rows dualsmc smcp_adversarial ...]
         [--final-episodes 1000] [--threads 1] [--n-envs 1] [--runs-dir /work/runs/table]
     python benchmarks/paper_table_floor.py --report-only      # rebuild the table from the results so far
+    python benchmarks/paper_table_floor.py --rows l2_smcp dualsmc_l2 --hours 2.5 --row-hours 0.8
+
+``--hours H`` starts no (row, seed) that would not finish within H hours of the command's start, taking
+``--row-hours`` as the time one needs (training, validation points and the final evaluation): on a machine whose
+runs folder does not outlive the session, a run cut off at the end of it is lost, so start only what fits.
+Finished (row, seed) pairs (their result file has a final evaluation at ``--total-steps``) are skipped.
 
 Each (row, seed) is a resumable run in ``--runs-dir/<row>_seed<S>`` (model and replay buffer checkpointed every
 ``--chunk`` steps): run the same command again to continue where it stopped. Results go to
@@ -17,6 +23,7 @@ import argparse
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +56,13 @@ COMMON = {"discriminator_negatives": 16}
 
 def result_path(row: str, seed: int) -> Path:
     return RESULTS / f"{row}_seed{seed}.json"
+
+
+def is_finished(row: str, seed: int, total_steps: int) -> bool:
+    """Whether (row, seed) has its final held-out evaluation after ``total_steps`` env steps (or more)."""
+    path = result_path(row, seed)
+    final = json.loads(path.read_text()).get("final") if path.exists() else None
+    return final is not None and final["env_steps"] >= total_steps
 
 
 def run_row(row: str, seed: int, args: argparse.Namespace) -> None:
@@ -139,11 +153,21 @@ def main() -> None:
     parser.add_argument("--n-envs", type=int, default=1, help="envs acted for in one batch (floor_positioning.py --n-envs)")
     parser.add_argument("--runs-dir", default="runs/table")
     parser.add_argument("--report-only", action="store_true")
+    parser.add_argument("--hours", type=float, default=None, help="start only the runs that finish within this time")
+    parser.add_argument("--row-hours", type=float, default=1.0, help="the time one (row, seed) run takes, for --hours")
     args = parser.parse_args()
     RESULTS.mkdir(parents=True, exist_ok=True)
+    start = time.monotonic()
     if not args.report_only:
         for seed in args.seeds:
             for row in args.rows:
+                if is_finished(row, seed, args.total_steps):
+                    print(f"== {row} seed {seed}: finished, skipped", flush=True)
+                    continue
+                hours_left = None if args.hours is None else args.hours - (time.monotonic() - start) / 3600
+                if hours_left is not None and hours_left < args.row_hours:
+                    print(f"== {row} seed {seed}: not started ({hours_left:.2f} h left, a run takes {args.row_hours} h)")
+                    continue
                 run_row(row, seed, args)
     print(write_report(args.seeds))
 
