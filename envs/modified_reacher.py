@@ -79,7 +79,9 @@ class ModifiedReacherEnv(ReacherEnv):
       q0 jumps by 2π whenever the arm passes ±π (several times per random-action episode), a discontinuity that
       the filter's learned transition model would have to fit. cos/sin are bounded, continuous, and are what the
       observation (and the policy of fully observed Reacher) sees. The joint part of the state is observed: the
-      filter's real job is the target, the last two components.
+      filter's real job is the target, the last two components. The env says so to a filter: ``static_state_dims``
+      (the target) and ``observed_state_dims`` (the first six state components are observation components 0-5,
+      without noise).
     * **State bounds** ``state_space``: cos/sin in ``[-1, 1]``, joint velocities in ``±max_joint_velocity``
       (default 50 rad/s; the state's and the observation's velocities are clipped to it), target in
       ``[-0.2, 0.2]²`` (the bounding box of Reacher's target disc). Measured over 200 episodes of 50 steps: uniformly
@@ -165,6 +167,12 @@ class ModifiedReacherEnv(ReacherEnv):
         #: The state components that never change within an episode (the target's position): a filter's transition
         #: model can keep them instead of learning that they do not move (DualSMC reads this attribute).
         self.static_state_dims = (STATE_LABELS.index("target x"), STATE_LABELS.index("target y"))
+        #: Pairs (state index, observation index) of the state components that the observation holds without noise
+        #: (the joints' cos/sin and velocities): a filter can take them as observed and track the target alone
+        #: (DualSMC reads this attribute).
+        self.observed_state_dims = tuple(
+            (STATE_LABELS.index(label), OBSERVATION_LABELS.index(label)) for label in STATE_LABELS[:6]
+        )
 
         self._noise_rng: np.random.Generator | None = None
         self._reset_options: dict[str, Any] | None = None

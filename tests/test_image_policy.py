@@ -134,6 +134,8 @@ def test_a_dict_observation_with_wrong_keys_or_shapes_is_refused(trained: DualSM
         trained.predict({"image": obs["image"], "vector": np.full(3, np.nan, dtype=np.float32)})
     with pytest.raises(ValueError, match=r"one \(C, H, W\) image"):
         DualSMC("MultiInputPolicy", FlatImageEnv())
+    with pytest.raises(ValueError, match="observed_state_dims needs a flat Box observation"):
+        image_model(observed_state_dims=((0, 0),))
 
 
 class FlatImageEnv(gym.Env):

@@ -151,6 +151,18 @@ def test_info_state_matches_mujoco():
         _, _, _, _, info = env.step(action)
 
 
+def test_the_declared_observed_state_components_are_observed_without_noise():
+    """``observed_state_dims`` tells a filter which state components the observation holds exactly."""
+    env = gym.make(ENV_ID)
+    pairs = env.unwrapped.observed_state_dims
+    assert [i for i, _ in pairs] == list(range(6))  # the joints' cos/sin and velocities; not the target
+    obs, info = env.reset(seed=3)
+    for action in random_actions(50, seed=3):
+        for i, j in pairs:
+            assert obs[j] == info["state"][i]
+        obs, _, _, _, info = env.step(action)
+
+
 def test_start_distribution_is_reacher_v5s():
     env = ModifiedReacherEnv()
     states = np.array([env.reset(seed=seed)[1]["state"] for seed in range(300)])
@@ -317,6 +329,53 @@ def test_dualsmc_learns_and_saves_and_loads(tmp_path):
         loaded.predict(obs2, state=state_after, episode_start=np.array([False]), deterministic=True)[0],
         atol=1e-6,
     )
+
+
+def test_the_filter_and_the_discriminator_take_the_observed_joints_as_observed():
+    """DualSMC reads the env's observed components: every particle, and every negative of Z, holds the observed joints."""
+    import torch as th
+
+    from sb3_dualsmc import DualSMC
+
+    model = DualSMC("MlpPolicy", ENV_ID, seed=0, discriminator_uniform_negatives=4, **TINY)
+    assert model.particle_filter.observed_dims == tuple((i, i) for i in range(6))
+    env = gym.make(ENV_ID)
+    obs, _ = env.reset(seed=4)
+    state, model.record_plans = None, True
+    for t in range(5):
+        action, state = model.predict(obs, state=state, episode_start=np.array([t == 0]))
+        # the weighted belief at t (the state handed back is already predicted to t + 1 by T)
+        particles = model.last_summary.particles.numpy()
+        np.testing.assert_array_equal(particles[0, :, :6], np.broadcast_to(obs[:6], (16, 6)))
+        assert np.unique(particles[0, :, 6]).size > 1  # the target is not observed: the particles still differ there
+        obs, *_ = env.step(action)
+
+    model.learn(100)
+    data = model.replay_buffer.sample(8)
+    np.testing.assert_array_equal(data.particles[..., :6], data.observations[:, None, :6].expand(-1, 16, -1))
+    scored = []
+    z_model = model.policy.observation_model
+    logits = z_model.logits
+    z_model.logits = lambda features, states: scored.append(states.detach()) or logits(features, states)
+    try:
+        for term in model._filter_losses(data, {}):
+            term.compute()
+    finally:
+        del z_model.logits
+    # Z's loss: the true state, the filter's particles, the proposals and the uniform negatives; P's: the proposals
+    assert len(scored) == 2 and scored[0].shape[1] == 1 + 16 + 16 + 4  # K = 16 negatives of each kind, 4 uniform
+    for states in scored:
+        th.testing.assert_close(states[..., :6], data.observations[:, None, :6].expand_as(states[..., :6]))
+    assert not th.allclose(scored[0][:, 1:, 6:], data.states[:, None, 6:].expand(-1, scored[0].shape[1] - 1, -1))
+
+
+def test_observed_state_dims_can_be_switched_off_and_are_validated():
+    from sb3_dualsmc import DualSMC
+
+    assert DualSMC("MlpPolicy", ENV_ID, seed=0, observed_state_dims=(), **TINY).particle_filter.observed_dims == ()
+    for bad in [((8, 0),), ((0, 7),), ((0, 0), (0, 1)), ((0,),)]:
+        with pytest.raises(ValueError, match="observed_state_dims"):
+            DualSMC("MlpPolicy", ENV_ID, seed=0, observed_state_dims=bad, **TINY)
 
 
 def test_the_transition_model_keeps_the_static_target_exactly():

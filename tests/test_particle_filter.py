@@ -494,6 +494,45 @@ def test_reset_restarts_only_the_masked_envs():
     assert pf.reset(belief, th.zeros(3, dtype=th.bool)) is belief
 
 
+def test_observed_components_take_the_observed_value_before_weighting_in_every_particle():
+    """With observed_dims, every particle holds the observed value of the observed component after update."""
+    pf = make_filter(observed_dims=[(0, 0)])
+    belief = pf.initial_belief(2, th.device("cpu"), gen(0))
+    obs = th.tensor([[0.5, -0.3], [-0.8, 0.9]])
+    belief, summary = pf.update(belief, obs)
+    assert th.equal(belief.particles[..., 0], obs[:, :1].expand(-1, 20))
+    assert th.equal(summary.particles[..., 0], obs[:, :1].expand(-1, 20))
+    assert th.equal(summary.top_states[..., 0], obs[:, :1].expand(-1, 3))
+    th.testing.assert_close(summary.mean[:, 0], obs[:, 0])
+    # the hidden component is untouched: still the prior's draws
+    prior = pf.initial_belief(2, th.device("cpu"), gen(0))
+    assert th.equal(belief.particles[..., 1], prior.particles[..., 1])
+
+
+def test_proposed_particles_hold_the_observed_components_as_observed():
+    proposer = ConstantProposer()
+    pf = make_filter(proposer=proposer, observed_dims=[(1, 0)])
+    belief = pf.initial_belief(1, th.device("cpu"), gen(0))
+    obs = th.tensor([[0.25, 0.0]])
+    belief, _ = pf.update(belief, obs)
+    belief = pf.resample(belief, obs, gen(1))
+    proposed = belief.particles[0, belief.particles[0, :, 0] == PROPOSED]
+    assert len(proposed) == 6  # 30 % of 20
+    assert th.equal(proposed[:, 1], th.full((6,), 0.25))
+    assert th.equal(belief.particles[0, :, 1], th.full((20,), 0.25))
+
+
+def test_taking_an_observed_component_as_observed_leaves_more_effective_particles_for_the_hidden_one():
+    """The particles no longer spend themselves on a component the observation gives exactly."""
+    obs = th.tensor([[0.5, -0.5]])  # the oracle's observation is the true state
+    ess = {}
+    for observed in ((), ((0, 0),)):
+        pf = make_filter(n_particles=2000, observed_dims=observed)
+        _, summary = pf.update(pf.initial_belief(1, th.device("cpu"), gen(0)), obs)
+        ess[observed] = float(summary.ess[0])
+    assert ess[((0, 0),)] > 5 * ess[()]
+
+
 def test_belief_round_trips_through_numpy():
     pf = make_filter()
     belief, _ = pf.update(pf.initial_belief(2, th.device("cpu"), gen(0)), th.zeros(2, 2))

@@ -113,6 +113,28 @@ class PriorSampler:
         return low[which] + u * (high[which] - low[which])
 
 
+def condition_on_observed(particles: th.Tensor, obs: th.Tensor, observed_dims: Sequence[tuple[int, int]]) -> th.Tensor:
+    """
+    Set the state components that the observation holds exactly to their observed values (out of place).
+
+    Where the observation contains some state components without noise (a robot's joint angles, say), the posterior
+    of those components is a point mass at the observed values: conditioning every particle on them leaves the
+    particles to represent the hidden components only. (It drops the transition density of the observed components
+    from the weights, exact when the hidden components do not influence them, such as a static target.)
+
+    :param particles: particle states, shape (E, K, D)
+    :param obs: observations, shape (E, obs_dim), in the environment's units (not normalised)
+    :param observed_dims: pairs (i, j): state component i is observation component j
+    :return: the particles with ``particles[..., i] = obs[:, j]`` for every pair, shape (E, K, D)
+    """
+    if not observed_dims:
+        return particles
+    state_idx = th.as_tensor([i for i, _ in observed_dims], device=particles.device)
+    obs_idx = th.as_tensor([j for _, j in observed_dims], device=obs.device)
+    values = obs.index_select(-1, obs_idx).to(particles.device, particles.dtype)
+    return particles.index_copy(-1, state_idx, values.unsqueeze(1).expand(-1, particles.shape[1], -1))
+
+
 class ParticleFilter:
     """
     The SIR particle filter with a learned proposer (paper section 4.1, Algorithm 1).
@@ -131,6 +153,9 @@ class ParticleFilter:
         ``resample_threshold × K`` (in (0, 1]), instead of on the ``resample_every`` schedule (None)
     :param proposer_decay: the proposed share decays exponentially with the filter step t of the episode:
         K − K' = round(proposer_fraction × K × proposer_decay^t) (1.0: constant, the default)
+    :param observed_dims: pairs (i, j) of a state component i that the observation holds without noise as its
+        component j: every particle (predicted, kept or proposed) takes the observed value before it is weighted
+        (:func:`condition_on_observed`); flat (tensor) observations only
     """
 
     def __init__(
@@ -146,6 +171,7 @@ class ParticleFilter:
         resampling: str = "multinomial",
         resample_threshold: float | None = None,
         proposer_decay: float = 1.0,
+        observed_dims: Sequence[tuple[int, int]] = (),
     ) -> None:
         if n_particles < 1:
             raise ValueError(f"n_particles (K) must be >= 1, got {n_particles}")
@@ -163,6 +189,7 @@ class ParticleFilter:
             raise ValueError(f"proposer_decay must lie in (0, 1], got {proposer_decay}")
         self.resample_threshold = resample_threshold
         self.proposer_decay = proposer_decay
+        self.observed_dims = tuple((int(i), int(j)) for i, j in observed_dims)
         self.observation_model = observation_model
         self._image_feature: tuple[Any, th.Tensor] | None = None  # (o_t, its shared image feature), see update()
         self.proposer = proposer
@@ -199,7 +226,8 @@ class ParticleFilter:
     def update(self, belief: Belief, obs: th.Tensor) -> tuple[Belief, BeliefSummary]:
         """
         Weight the particles by the new observation: log w_k += log Z_θ(o_t, s_k) (Algorithm 1, line 4), then the
-        belief mean (line 5) and the top-M particles (line 6).
+        belief mean (line 5) and the top-M particles (line 6). With ``observed_dims``, the particles first take the
+        observed values of those components.
 
         :param belief: the belief whose particles were predicted to time t
         :param obs: o_t, shape (E, obs_dim), or a dict of (E, ...) tensors
@@ -208,6 +236,8 @@ class ParticleFilter:
         image_feature = self.observation_model.image_feature(obs) if isinstance(obs, dict) else None
         self._image_feature = (obs, image_feature) if image_feature is not None else None
         extra = () if image_feature is None else (image_feature,)
+        if self.observed_dims:
+            belief = replace(belief, particles=condition_on_observed(belief.particles, obs, self.observed_dims))
         features, hidden = self.observation_model.encode(obs, belief.hidden, *extra)
         log_z = th.nn.functional.logsigmoid(self.observation_model.logits(features, belief.particles))
         log_weights, degenerate = rs.normalize_log_weights(belief.log_weights + log_z)
@@ -267,6 +297,8 @@ class ParticleFilter:
             which = (slot - n_kept).clamp(0, self.n_proposed - 1)
             proposed = proposals.gather(1, which.unsqueeze(-1).expand(-1, -1, dim))
             particles = th.where((slot >= n_kept).unsqueeze(-1), proposed, kept)
+        if self.observed_dims:  # the proposals, too, hold the observed components as observed
+            particles = condition_on_observed(particles, obs, self.observed_dims)
         uniform = th.full_like(belief.log_weights, -float(np.log(self.n_particles)))
         return replace(
             belief,

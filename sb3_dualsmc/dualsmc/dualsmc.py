@@ -1,7 +1,7 @@
 """DualSMC: the algorithm class that wires the particle filter, the planner and the networks to SB3."""
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import fields, is_dataclass
 from functools import partial
@@ -28,6 +28,7 @@ from sb3_dualsmc.common.particle_filter import (
     ObservedStateFilter,
     ParticleFilter,
     PriorSampler,
+    condition_on_observed,
 )
 from sb3_dualsmc.common.planner import PlanResult, SMCPlanner
 from sb3_dualsmc.common.resampling import normalize_log_weights
@@ -179,6 +180,12 @@ class DualSMC(OffPolicyAlgorithm):
         target's position): the transition model keeps them exactly instead of learning a zero residual, whose small
         bias would move the particles a little every step. None: read from the environment's ``static_state_dims``
         attribute, none if it has no such attribute
+    :param observed_state_dims: pairs (i, j): state component i is observation component j, without noise (e.g. a
+        robot's joint angles, observed exactly). The filter sets those components of every particle to the observed
+        values before weighting, and the discriminator's proposed and uniform negatives too, so that the particles and
+        Z deal with the hidden components only. Flat (Box) observations in the environment's units (no
+        ``VecNormalize`` of the observations). None: read from the environment's ``observed_state_dims`` attribute,
+        none if it has no such attribute; ``()`` switches it off
     :param initial_state_space: the prior of the initial particles; read from the environment's
         ``initial_state_space`` attribute when None, falling back to ``state_space``
     :param replay_buffer_kwargs: extra arguments of the replay buffer
@@ -238,6 +245,7 @@ class DualSMC(OffPolicyAlgorithm):
         target_entropy: str | float = "auto",
         state_space: spaces.Box | None = None,
         static_state_dims: tuple[int, ...] | list[int] | None = None,
+        observed_state_dims: Sequence[tuple[int, int]] | None = None,
         initial_state_space: spaces.Box | tuple[spaces.Box, ...] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
@@ -302,6 +310,7 @@ class DualSMC(OffPolicyAlgorithm):
         self.target_entropy = target_entropy
         self.state_space = state_space
         self.static_state_dims = static_state_dims
+        self.observed_state_dims = observed_state_dims
         self.initial_state_space = initial_state_space
         self.n_degenerate_weights = 0
         #: Set to True to keep the last ``predict`` call's plan (with every planning step's particles) in ``last_plan``
@@ -345,6 +354,8 @@ class DualSMC(OffPolicyAlgorithm):
                 )
         if self.static_state_dims is None:
             self.static_state_dims = tuple(self._env_attr("static_state_dims") or ())
+        if self.observed_state_dims is None:
+            self.observed_state_dims = tuple(tuple(pair) for pair in self._env_attr("observed_state_dims") or ())
         if self.initial_state_space is None:
             self.initial_state_space = self._env_attr("initial_state_space")
 
@@ -357,6 +368,7 @@ class DualSMC(OffPolicyAlgorithm):
         dim = self.state_space.shape[0]
         if not all(isinstance(i, int | np.integer) and 0 <= i < dim for i in static) or len(set(static)) != len(static):
             raise ValueError(f"static_state_dims must be distinct indices in [0, {dim}) of the state, got {static!r}")
+        self._validate_observed_state_dims()
         for name in ("n_particles", "resample_every", "top_m", "n_trajectories", "planning_horizon", "planner_resample_every"):
             value = getattr(self, name)
             if not isinstance(value, int | np.integer) or value < 1:
@@ -400,6 +412,29 @@ class DualSMC(OffPolicyAlgorithm):
             raise ValueError(
                 f"proposer_fraction must lie in [0, 1] (K' = K·(1 − fraction) resampled particles, 0 <= K' <= K), "
                 f"got {self.proposer_fraction}"
+            )
+
+    def _validate_observed_state_dims(self) -> None:
+        observed = tuple(self.observed_state_dims or ())
+        if not observed:
+            return
+        if not isinstance(self.observation_space, spaces.Box) or len(self.observation_space.shape) != 1:
+            raise ValueError(
+                "observed_state_dims needs a flat Box observation to copy state components from, got "
+                f"{self.observation_space!r}"
+            )
+        dim, obs_dim = self.state_space.shape[0], self.observation_space.shape[0]
+        valid = all(
+            len(pair) == 2
+            and all(isinstance(k, int | np.integer) for k in pair)
+            and 0 <= pair[0] < dim
+            and 0 <= pair[1] < obs_dim
+            for pair in observed
+        )
+        if not valid or len({i for i, _ in observed}) != len(observed):
+            raise ValueError(
+                f"observed_state_dims must be pairs (state index in [0, {dim}), observation index in [0, {obs_dim})) "
+                f"with distinct state indices, got {observed!r}"
             )
 
     def _setup_model(self) -> None:
@@ -480,6 +515,7 @@ class DualSMC(OffPolicyAlgorithm):
                 resampling=self.resampling,
                 resample_threshold=self.resample_threshold,
                 proposer_decay=self.proposer_decay,
+                observed_dims=tuple(self.observed_state_dims or ()),
             )
         self.planner = SMCPlanner(self.n_trajectories, self.planning_horizon, self.planner_resample_every, self.resampling)
 
@@ -832,13 +868,17 @@ class DualSMC(OffPolicyAlgorithm):
             image_feature = z_model.image_feature(data.observations)  # an image encoder shared with P runs once
             features, _ = z_model.encode(data.observations, (data.hidden_h, data.hidden_c), image_feature)
             proposals = proposer(data.observations, n_k, image_feature=image_feature) if proposer is not None else None
+        observed = tuple(self.observed_state_dims or ())
+        if proposals is not None and observed:  # as the filter uses them: observed components as observed
+            proposals = condition_on_observed(proposals, data.observations, observed)
         candidates = [data.states.unsqueeze(1), particles]
         if proposals is not None:
             candidates.append(proposals.detach())
         n_u = self.discriminator_uniform_negatives
-        if n_u > 0:  # a fixed reference: states uniform over the state space's box
+        if n_u > 0:  # a fixed reference: states uniform over the state space's box (given the observed components)
             low, high = self.policy.normalizer.low, self.policy.normalizer.high
-            candidates.append(low + (high - low) * th.rand(particles.shape[0], n_u, low.shape[0], device=self.device))
+            uniform = low + (high - low) * th.rand(particles.shape[0], n_u, low.shape[0], device=self.device)
+            candidates.append(condition_on_observed(uniform, data.observations, observed))
 
         def observation_loss() -> th.Tensor:
             with th.autocast(**autocast):
