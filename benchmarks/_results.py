@@ -49,3 +49,20 @@ def write_labelled(results: dict[str, Any], label: str, out: str | Path, width: 
     data[label] = results
     out.write_text(json.dumps(data, indent=2) + "\n")
     print(f"written to {out} under {label!r}")
+
+
+def plot_per_step(curves: dict[str, list[float]], ylabel: str, title: str, path: Path) -> None:
+    """One line per named curve against the time step, saved as a PNG at ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, values in curves.items():
+        ax.plot(values, label=name)
+    ax.set(xlabel="time step", ylabel=ylabel, title=title)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -14,10 +14,12 @@ proposer, and the LSTM filter. Writes benchmarks/results/filter_comparison.json 
 import argparse
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch as th
+from _results import plot_per_step  # benchmarks/ (the script's folder is on sys.path)
 
 ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = {
@@ -41,7 +43,12 @@ def expert_action(state: np.ndarray, t: int, rng: np.random.Generator, noise: fl
     return np.clip(direction + noise * rng.standard_normal(2), -1, 1).astype(np.float32)
 
 
-def make_scripted_class():
+def make_scripted_class(expert: Callable[[np.ndarray, int, np.random.Generator], np.ndarray] = expert_action):
+    """
+    A DualSMC class whose collected actions come from ``expert(true state, step of the episode, rng)``.
+
+    Also used by ``reacher_filter_probe.py`` with its own expert.
+    """
     from sb3_dualsmc import DualSMC
 
     class ScriptedDualSMC(DualSMC):
@@ -51,9 +58,7 @@ def make_scripted_class():
             if not hasattr(self, "_rng"):
                 self._rng = np.random.default_rng(self.seed)
                 self._episode_t = np.zeros(n_envs, dtype=int)
-            actions = np.stack(
-                [expert_action(s, t, self._rng) for s, t in zip(self._last_states, self._episode_t, strict=True)]
-            )
+            actions = np.stack([expert(s, t, self._rng) for s, t in zip(self._last_states, self._episode_t, strict=True)])
             return actions, actions
 
         def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos):
@@ -106,12 +111,13 @@ def main() -> None:
     if args.threads:
         th.set_num_threads(args.threads)
     scripted = make_scripted_class()
-    import yaml
+    from sb3_dualsmc import zoo
 
-    config = yaml.safe_load((ROOT / "zoo_configs" / "dualsmc.yml").read_text())["FloorPositioning-v0"]
-    config = {k: v for k, v in config.items() if k not in ("n_timesteps", "policy")}
-    config.update(learning_starts=200, **json.loads(args.kwargs))
-    results: dict = {"steps": args.steps, "episodes": args.episodes, "seed": args.seed, "config": config, "filters": {}}
+    entry = zoo.config_entry("dualsmc", "FloorPositioning-v0", ROOT / "zoo_configs")
+    entry = {k: v for k, v in entry.items() if k not in ("n_timesteps", "policy")}
+    entry.update(learning_starts=200, **json.loads(args.kwargs))
+    config = zoo.constructor_kwargs(entry, n_actions=2)  # the zoo's noise_type / policy_kwargs strings turned into objects
+    results: dict = {"steps": args.steps, "episodes": args.episodes, "seed": args.seed, "config": entry, "filters": {}}
     for name, variant in VARIANTS.items():
         model = scripted("MlpPolicy", "FloorPositioning-v0", seed=args.seed, **{**config, **variant})
         start = time.perf_counter()
@@ -134,18 +140,8 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(results, indent=1))
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for name, r in results["filters"].items():
-        ax.plot(r["rmse_per_step"][:60], label=name)
-    ax.set(xlabel="time step", ylabel="RMSE of the belief mean", title="Filters trained on expert trajectories")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out.with_suffix(".png"), dpi=100)
+    curves = {name: r["rmse_per_step"][:60] for name, r in results["filters"].items()}
+    plot_per_step(curves, "RMSE of the belief mean", "Filters trained on expert trajectories", out.with_suffix(".png"))
     print(f"written {out} and {out.with_suffix('.png')}")
 
 

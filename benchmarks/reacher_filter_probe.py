@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import torch as th
+from _results import plot_per_step  # benchmarks/ (the script's folder is on sys.path)
+from filter_comparison import make_scripted_class  # benchmarks/ (the script's folder is on sys.path)
 
 ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = {
@@ -32,8 +34,8 @@ VARIANTS = {
 KP, KD, NOISE = 50.0, 0.1, 0.3
 
 
-def expert_action(state: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Torques that pull the fingertip towards the (true) target, plus Gaussian noise, clipped to [-1, 1]."""
+def expert_action(state: np.ndarray, t: int, rng: np.random.Generator) -> np.ndarray:
+    """Torques that pull the fingertip towards the (true) target, plus Gaussian noise, clipped to [-1, 1] (any step t)."""
     from dualsmc_envs.modified_reacher import LINK_LENGTHS
 
     c0, c1, s0, s1, dq0, dq1, tx, ty = (float(v) for v in state)
@@ -43,21 +45,6 @@ def expert_action(state: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     jacobian = np.array([[-l0 * s0 - l1 * s01, -l1 * s01], [l0 * c0 + l1 * c01, l1 * c01]])
     torque = KP * jacobian.T @ (np.array([tx, ty]) - tip) - KD * np.array([dq0, dq1])
     return np.clip(torque + NOISE * rng.standard_normal(2), -1, 1).astype(np.float32)
-
-
-def make_scripted_class():
-    from sb3_dualsmc import DualSMC
-
-    class ScriptedDualSMC(DualSMC):
-        """DualSMC whose collected actions come from the expert (the filter and the networks train as usual)."""
-
-        def _sample_action(self, learning_starts, action_noise=None, n_envs=1):
-            if not hasattr(self, "_rng"):
-                self._rng = np.random.default_rng(self.seed)
-            actions = np.stack([expert_action(s, self._rng) for s in self._last_states])
-            return actions, actions
-
-    return ScriptedDualSMC
 
 
 def track(model, n_episodes: int, seed_offset: int) -> dict[str, list[float]]:
@@ -79,7 +66,7 @@ def track(model, n_episodes: int, seed_offset: int) -> dict[str, list[float]]:
                 row_e.append(float(np.linalg.norm(mean - info["state"][6:8])))
                 deviation = summary.particles[0, :, 6:8].numpy() - mean
                 row_s.append(float(np.sqrt((weights * (deviation**2).sum(-1)).sum())))
-                action = expert_action(info["state"], rng)
+                action = expert_action(info["state"], len(row_e) - 1, rng)
                 belief = filt.predict(filt.resample(belief, obs_t), th.as_tensor(action).view(1, -1))
                 obs, _, terminated, truncated, info = env.step(action)
                 done = terminated or truncated
@@ -101,16 +88,18 @@ def main() -> None:
     if args.threads:
         th.set_num_threads(args.threads)
     import dualsmc_envs  # noqa: F401  (registers the domains)
-    import yaml
 
-    config = yaml.safe_load((ROOT / "zoo_configs" / "dualsmc.yml").read_text())["ModifiedReacher-v0"]
-    config = {k: v for k, v in config.items() if k not in ("n_timesteps", "policy")}
-    config.update(learning_starts=500, **json.loads(args.kwargs))
+    from sb3_dualsmc import zoo
+
+    entry = zoo.config_entry("dualsmc", "ModifiedReacher-v0", ROOT / "zoo_configs")
+    entry = {k: v for k, v in entry.items() if k not in ("n_timesteps", "policy")}
+    entry.update(learning_starts=500, **json.loads(args.kwargs))
+    config = zoo.constructor_kwargs(entry, n_actions=2)
     out = Path(args.out)
     results = json.loads(out.read_text()) if out.exists() else {}
-    results.update({"steps": args.steps, "episodes": args.episodes, "seed": args.seed, "config": config})
+    results.update({"steps": args.steps, "episodes": args.episodes, "seed": args.seed, "config": entry})
     results.setdefault("variants", {})
-    scripted = make_scripted_class()
+    scripted = make_scripted_class(expert_action)
     for name in args.variants:
         model = scripted("MlpPolicy", "ModifiedReacher-v0", seed=args.seed, **{**config, **VARIANTS[name]})
         start = time.perf_counter()
@@ -127,18 +116,8 @@ def main() -> None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(results, indent=1))
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for name, r in results["variants"].items():
-        ax.plot(r["target_error"], label=name)
-    ax.set(xlabel="time step", ylabel="target error of the belief mean (m)", title="Filters on expert Reacher episodes")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out.with_suffix(".png"), dpi=100)
+    curves = {name: r["target_error"] for name, r in results["variants"].items()}
+    plot_per_step(curves, "target error of the belief mean (m)", "Filters on expert Reacher episodes", out.with_suffix(".png"))
     print(f"written {out} and {out.with_suffix('.png')}")
 
 
