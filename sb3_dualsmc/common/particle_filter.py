@@ -113,28 +113,6 @@ class PriorSampler:
         return low[which] + u * (high[which] - low[which])
 
 
-def condition_on_observed(particles: th.Tensor, obs: th.Tensor, observed_dims: Sequence[tuple[int, int]]) -> th.Tensor:
-    """
-    Set the state components that the observation holds exactly to their observed values (out of place).
-
-    Where the observation contains some state components without noise (a robot's joint angles, say), the posterior
-    of those components is a point mass at the observed values: conditioning every particle on them leaves the
-    particles to represent the hidden components only. (It drops the transition density of the observed components
-    from the weights, exact when the hidden components do not influence them, such as a static target.)
-
-    :param particles: particle states, shape (E, K, D)
-    :param obs: observations, shape (E, obs_dim), in the environment's units (not normalised)
-    :param observed_dims: pairs (i, j): state component i is observation component j
-    :return: the particles with ``particles[..., i] = obs[:, j]`` for every pair, shape (E, K, D)
-    """
-    if not observed_dims:
-        return particles
-    state_idx = th.as_tensor([i for i, _ in observed_dims], device=particles.device)
-    obs_idx = th.as_tensor([j for _, j in observed_dims], device=obs.device)
-    values = obs.index_select(-1, obs_idx).to(particles.device, particles.dtype)
-    return particles.index_copy(-1, state_idx, values.unsqueeze(1).expand(-1, particles.shape[1], -1))
-
-
 class ParticleFilter:
     """
     The SIR particle filter with a learned proposer (paper section 4.1, Algorithm 1).
@@ -155,7 +133,7 @@ class ParticleFilter:
         K − K' = round(proposer_fraction × K × proposer_decay^t) (1.0: constant, the default)
     :param observed_dims: pairs (i, j) of a state component i that the observation holds without noise as its
         component j: every particle (predicted, kept or proposed) takes the observed value before it is weighted
-        (:func:`condition_on_observed`); flat (tensor) observations only
+        (:meth:`condition`); flat (tensor) observations only
     """
 
     def __init__(
@@ -190,6 +168,12 @@ class ParticleFilter:
         self.resample_threshold = resample_threshold
         self.proposer_decay = proposer_decay
         self.observed_dims = tuple((int(i), int(j)) for i, j in observed_dims)
+        # (state indices, observation indices) of observed_dims, built once: condition() runs every filter step
+        self._observed_index = (
+            (th.tensor([i for i, _ in self.observed_dims]), th.tensor([j for _, j in self.observed_dims]))
+            if self.observed_dims
+            else None
+        )
         self.observation_model = observation_model
         self._image_feature: tuple[Any, th.Tensor] | None = None  # (o_t, its shared image feature), see update()
         self.proposer = proposer
@@ -223,6 +207,27 @@ class ParticleFilter:
         )
 
     # --- Algorithm 1 -----------------------------------------------------------------------------------------
+    def condition(self, particles: th.Tensor, obs: th.Tensor) -> th.Tensor:
+        """
+        Set the state components that the observation holds exactly (``observed_dims``) to their observed values.
+
+        Where the observation contains some state components without noise (a robot's joint angles, say), their
+        posterior is a point mass at the observed values: conditioning every particle on them leaves the particles
+        to represent the hidden components only. (It drops the transition density of the observed components from
+        the weights, exact when the hidden components do not influence them, such as a static target.)
+
+        :param particles: particle states, shape (E, K, D)
+        :param obs: observations, shape (E, obs_dim), in the environment's units (not normalised)
+        :return: the particles with ``particles[..., i] = obs[:, j]`` for every pair (i, j), shape (E, K, D); the same
+            tensor when there are no observed components
+        """
+        if self._observed_index is None:
+            return particles
+        state_idx, obs_idx = self._observed_index
+        values = obs.index_select(-1, obs_idx.to(obs.device)).to(particles.dtype)
+        values = values.unsqueeze(1).expand(-1, particles.shape[1], -1)
+        return particles.index_copy(-1, state_idx.to(particles.device), values)
+
     def update(self, belief: Belief, obs: th.Tensor) -> tuple[Belief, BeliefSummary]:
         """
         Weight the particles by the new observation: log w_k += log Z_θ(o_t, s_k) (Algorithm 1, line 4), then the
@@ -236,8 +241,7 @@ class ParticleFilter:
         image_feature = self.observation_model.image_feature(obs) if isinstance(obs, dict) else None
         self._image_feature = (obs, image_feature) if image_feature is not None else None
         extra = () if image_feature is None else (image_feature,)
-        if self.observed_dims:
-            belief = replace(belief, particles=condition_on_observed(belief.particles, obs, self.observed_dims))
+        belief = replace(belief, particles=self.condition(belief.particles, obs))
         features, hidden = self.observation_model.encode(obs, belief.hidden, *extra)
         log_z = th.nn.functional.logsigmoid(self.observation_model.logits(features, belief.particles))
         log_weights, degenerate = rs.normalize_log_weights(belief.log_weights + log_z)
@@ -297,8 +301,7 @@ class ParticleFilter:
             which = (slot - n_kept).clamp(0, self.n_proposed - 1)
             proposed = proposals.gather(1, which.unsqueeze(-1).expand(-1, -1, dim))
             particles = th.where((slot >= n_kept).unsqueeze(-1), proposed, kept)
-        if self.observed_dims:  # the proposals, too, hold the observed components as observed
-            particles = condition_on_observed(particles, obs, self.observed_dims)
+        particles = self.condition(particles, obs)  # the proposals, too, hold the observed components as observed
         uniform = th.full_like(belief.log_weights, -float(np.log(self.n_particles)))
         return replace(
             belief,

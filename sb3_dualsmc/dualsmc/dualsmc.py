@@ -28,7 +28,6 @@ from sb3_dualsmc.common.particle_filter import (
     ObservedStateFilter,
     ParticleFilter,
     PriorSampler,
-    condition_on_observed,
 )
 from sb3_dualsmc.common.planner import PlanResult, SMCPlanner
 from sb3_dualsmc.common.resampling import normalize_log_weights
@@ -355,7 +354,7 @@ class DualSMC(OffPolicyAlgorithm):
         if self.static_state_dims is None:
             self.static_state_dims = tuple(self._env_attr("static_state_dims") or ())
         if self.observed_state_dims is None:
-            self.observed_state_dims = tuple(tuple(pair) for pair in self._env_attr("observed_state_dims") or ())
+            self.observed_state_dims = self._env_attr("observed_state_dims") or ()
         if self.initial_state_space is None:
             self.initial_state_space = self._env_attr("initial_state_space")
 
@@ -415,27 +414,31 @@ class DualSMC(OffPolicyAlgorithm):
             )
 
     def _validate_observed_state_dims(self) -> None:
+        """Check ``observed_state_dims`` and normalise it to a tuple of (state index, observation index) pairs."""
         observed = tuple(self.observed_state_dims or ())
-        if not observed:
-            return
-        if not isinstance(self.observation_space, spaces.Box) or len(self.observation_space.shape) != 1:
+        if observed and (not isinstance(self.observation_space, spaces.Box) or len(self.observation_space.shape) != 1):
             raise ValueError(
                 "observed_state_dims needs a flat Box observation to copy state components from, got "
                 f"{self.observation_space!r}"
             )
-        dim, obs_dim = self.state_space.shape[0], self.observation_space.shape[0]
-        valid = all(
-            len(pair) == 2
-            and all(isinstance(k, int | np.integer) for k in pair)
-            and 0 <= pair[0] < dim
-            and 0 <= pair[1] < obs_dim
-            for pair in observed
-        )
-        if not valid or len({i for i, _ in observed}) != len(observed):
+        dim = self.state_space.shape[0]
+        obs_dim = self.observation_space.shape[0] if observed else 0
+
+        def valid(pair: Any) -> bool:
+            return (
+                isinstance(pair, tuple | list)
+                and len(pair) == 2
+                and all(isinstance(k, int | np.integer) for k in pair)
+                and 0 <= pair[0] < dim
+                and 0 <= pair[1] < obs_dim
+            )
+
+        if not all(valid(pair) for pair in observed) or len({pair[0] for pair in observed}) != len(observed):
             raise ValueError(
                 f"observed_state_dims must be pairs (state index in [0, {dim}), observation index in [0, {obs_dim})) "
                 f"with distinct state indices, got {observed!r}"
             )
+        self.observed_state_dims = tuple((int(i), int(j)) for i, j in observed)
 
     def _setup_model(self) -> None:
         self._validate_hyperparameters()
@@ -515,7 +518,7 @@ class DualSMC(OffPolicyAlgorithm):
                 resampling=self.resampling,
                 resample_threshold=self.resample_threshold,
                 proposer_decay=self.proposer_decay,
-                observed_dims=tuple(self.observed_state_dims or ()),
+                observed_dims=self.observed_state_dims,
             )
         self.planner = SMCPlanner(self.n_trajectories, self.planning_horizon, self.planner_resample_every, self.resampling)
 
@@ -868,9 +871,10 @@ class DualSMC(OffPolicyAlgorithm):
             image_feature = z_model.image_feature(data.observations)  # an image encoder shared with P runs once
             features, _ = z_model.encode(data.observations, (data.hidden_h, data.hidden_c), image_feature)
             proposals = proposer(data.observations, n_k, image_feature=image_feature) if proposer is not None else None
-        observed = tuple(self.observed_state_dims or ())
-        if proposals is not None and observed:  # as the filter uses them: observed components as observed
-            proposals = condition_on_observed(proposals, data.observations, observed)
+        assert isinstance(self.particle_filter, ParticleFilter)  # these losses train the particle filter's networks
+        condition = self.particle_filter.condition  # the filter's own: observed components as observed
+        if proposals is not None:
+            proposals = condition(proposals, data.observations)
         candidates = [data.states.unsqueeze(1), particles]
         if proposals is not None:
             candidates.append(proposals.detach())
@@ -878,7 +882,7 @@ class DualSMC(OffPolicyAlgorithm):
         if n_u > 0:  # a fixed reference: states uniform over the state space's box (given the observed components)
             low, high = self.policy.normalizer.low, self.policy.normalizer.high
             uniform = low + (high - low) * th.rand(particles.shape[0], n_u, low.shape[0], device=self.device)
-            candidates.append(condition_on_observed(uniform, data.observations, observed))
+            candidates.append(condition(uniform, data.observations))
 
         def observation_loss() -> th.Tensor:
             with th.autocast(**autocast):
