@@ -373,7 +373,7 @@ def test_observed_state_dims_can_be_switched_off_and_are_validated():
     from sb3_dualsmc import DualSMC
 
     assert DualSMC("MlpPolicy", ENV_ID, seed=0, observed_state_dims=(), **TINY).particle_filter.observed_dims == ()
-    for bad in [((8, 0),), ((0, 7),), ((0, 0), (0, 1)), ((0,),)]:
+    for bad in [((8, 0),), ((0, 7),), ((0, 0), (0, 1)), ((0,),), (0, 1)]:
         with pytest.raises(ValueError, match="observed_state_dims"):
             DualSMC("MlpPolicy", ENV_ID, seed=0, observed_state_dims=bad, **TINY)
 
