@@ -642,7 +642,7 @@ class LightDark3DEnv(gym.Env):
 
     def _ensure_context(self) -> None:
         if self._mjr is None:
-            self._gl = mujoco.GLContext(self._model.vis.global_.offwidth, self._model.vis.global_.offheight)
+            self._gl = _gl_context_class()(self._model.vis.global_.offwidth, self._model.vis.global_.offheight)
             self._gl.make_current()
             self._mjr = mujoco.MjrContext(self._model, mujoco.mjtFontScale.mjFONTSCALE_100)
             mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._mjr)
@@ -829,8 +829,26 @@ class LightDark3DEnv(gym.Env):
         super().close()
 
     def __del__(self) -> None:
-        with contextlib.suppress(Exception):
+        try:  # noqa: SIM105  (at interpreter exit module globals, contextlib among them, may already be None)
             self.close()
+        except Exception:
+            pass
+
+
+def _gl_context_class() -> type:
+    """
+    The OpenGL context class named by ``MUJOCO_GL`` now (``egl``, ``osmesa``, else MuJoCo's default), as Gymnasium's
+    MuJoCo renderer chooses it. ``mujoco.GLContext`` is bound when ``mujoco`` is imported, so a program that imported
+    ``mujoco`` before this module set ``MUJOCO_GL=egl`` would get GLFW (which needs a display) from it.
+    """
+    backend = os.environ.get("MUJOCO_GL", "").lower()
+    if backend == "egl":
+        from mujoco.egl import GLContext
+    elif backend == "osmesa":
+        from mujoco.osmesa import GLContext
+    else:
+        from mujoco import GLContext
+    return GLContext
 
 
 def register() -> None:

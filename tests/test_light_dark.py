@@ -1,6 +1,9 @@
 """Tests of the 3-D light-dark navigation domain (DualSMC, Wang et al., IJCAI 2020, Section 5.2)."""
 
 import math
+import os
+import subprocess
+import sys
 import warnings
 
 import dualsmc_envs.light_dark as ld
@@ -353,3 +356,22 @@ def test_no_render_mode_and_no_images():
         assert env.render() is None
     assert env._mjr is None  # no GL context was created
     env.close()
+
+
+def test_renders_headless_when_mujoco_was_imported_first():
+    """
+    ``mujoco.GLContext`` is bound when ``mujoco`` is imported (GLFW with ``MUJOCO_GL`` unset, which needs a display);
+    the env picks its context from ``MUJOCO_GL`` when it first renders, so importing ``mujoco`` before the env (and a
+    Gymnasium MuJoCo env rendering in the same process) still renders off-screen, with no error at exit.
+    """
+    script = (
+        "import mujoco, gymnasium as gym, numpy as np, dualsmc_envs\n"
+        "r = gym.make('ModifiedReacher-v0', render_mode='rgb_array'); r.reset(seed=0); r.render()\n"
+        "e = gym.make('LightDark3D-v0'); obs, _ = e.reset(seed=0)\n"
+        "print(obs['image'].shape, int(obs['image'].std() > 1))\n"
+    )
+    environ = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    result = subprocess.run([sys.executable, "-c", script], env=environ, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["(3,", "64,", "64)", "1"]
+    assert "GLFWError" not in result.stderr and "Exception ignored" not in result.stderr, result.stderr

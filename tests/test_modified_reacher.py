@@ -2,17 +2,14 @@
 
 import warnings
 
+import dualsmc_envs
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env as gym_check_env
-from stable_baselines3.common.env_checker import check_env as sb3_check_env
-
-pytest.importorskip("mujoco")
-
-import dualsmc_envs
 from dualsmc_envs import FullyObserved, ModifiedReacherEnv
 from dualsmc_envs.modified_reacher import MAX_DISTANCE, STATE_DIM, TARGET_RADIUS
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from tiny import TINY
 
 ENV_ID = "ModifiedReacher-v0"
