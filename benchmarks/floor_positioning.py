@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import torch as th
+from _results import machine  # benchmarks/_results.py (the script's folder is on sys.path)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -162,6 +163,10 @@ def main() -> None:
         model = DualSMC(policy, env, seed=args.seed, verbose=0, **kwargs)
         record = {"env": args.env, "seed": args.seed, "hyperparameters": hyperparameters, "curve": [], "n_envs": args.n_envs}
         record["curve_seed_offset"] = VALIDATION_SEED_OFFSET
+    # what this part of the run ran on: mixed_precision="auto" (bf16 on AMX CPUs) makes the numerics machine-dependent
+    record.setdefault("machines", []).append(
+        {"from_env_steps": int(model.num_timesteps), "machine": machine(), "bf16": model._autocast_dtype is not None}
+    )
     curve_seeds = record.get("curve_seed_offset", HELD_OUT_SEED_OFFSET)
     train_seconds = record["curve"][-1]["train_seconds"] if record["curve"] else 0.0
 
