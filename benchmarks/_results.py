@@ -28,23 +28,24 @@ def paper_sizes_model(n_envs: int, seed: int, kwargs: dict[str, Any], device: st
     return model
 
 
-def cpu_model() -> tuple[str, bool]:
-    """The CPU's model name (``/proc/cpuinfo``, else ``platform``) and whether it has AMX bf16 (``mixed_precision="auto"``)."""
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``, else ``platform``)."""
     try:
         info = Path("/proc/cpuinfo").read_text()
     except OSError:
-        return platform.processor() or platform.machine(), False
+        info = ""
     names = [line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")]
-    return (names[0] if names else platform.processor() or platform.machine()), "amx_bf16" in info
+    return names[0] if names else platform.processor() or platform.machine()
 
 
 def machine(library: str = "torch") -> str:
     """The machine in one line: CPU model (and AMX when present), cores, and the version of ``library``."""
     import importlib
 
+    from sb3_dualsmc.dualsmc.dualsmc import cpu_has_amx_bf16
+
     version = importlib.import_module(library).__version__
-    name, amx = cpu_model()
-    return f"{name}{' (AMX)' if amx else ''}, {os.cpu_count()} cores, {library} {version}"
+    return f"{cpu_model()}{' (AMX)' if cpu_has_amx_bf16() else ''}, {os.cpu_count()} cores, {library} {version}"
 
 
 def write_labelled(results: dict[str, Any], label: str, out: str | Path, width: int = 20) -> None:

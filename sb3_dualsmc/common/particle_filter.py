@@ -224,9 +224,11 @@ class ParticleFilter:
         if self._observed_index is None:
             return particles
         state_idx, obs_idx = self._observed_index
-        values = obs.index_select(-1, obs_idx.to(obs.device)).to(particles.dtype)
+        if state_idx.device != particles.device:  # moved once, on first use on a device
+            self._observed_index = state_idx, obs_idx = state_idx.to(particles.device), obs_idx.to(particles.device)
+        values = obs.index_select(-1, obs_idx).to(particles.dtype)
         values = values.unsqueeze(1).expand(-1, particles.shape[1], -1)
-        return particles.index_copy(-1, state_idx.to(particles.device), values)
+        return particles.index_copy(-1, state_idx, values)
 
     def update(self, belief: Belief, obs: th.Tensor) -> tuple[Belief, BeliefSummary]:
         """

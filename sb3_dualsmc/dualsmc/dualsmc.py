@@ -4,7 +4,7 @@ import math
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import fields, is_dataclass
-from functools import partial
+from functools import cache, partial
 from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import numpy as np
@@ -81,6 +81,16 @@ def _backward_all(terms: list[LossTerm], threads: int | None = None) -> None:
         th.set_num_threads(threads)
     for term in terms:
         _backward(term)
+
+
+@cache
+def cpu_has_amx_bf16() -> bool:
+    """Whether this CPU has AMX bf16 (``/proc/cpuinfo``), where ``mixed_precision="auto"`` turns bfloat16 on."""
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            return "amx_bf16" in cpuinfo.read()
+    except OSError:
+        return False
 
 
 class DualSMC(OffPolicyAlgorithm):
@@ -590,11 +600,7 @@ class DualSMC(OffPolicyAlgorithm):
             return bool(self.mixed_precision)
         if self.device.type == "cuda":
             return th.cuda.is_bf16_supported()
-        try:
-            with open("/proc/cpuinfo") as cpuinfo:
-                return "amx_bf16" in cpuinfo.read()
-        except OSError:
-            return False
+        return cpu_has_amx_bf16()
 
     def _target_entropy_value(self) -> float:
         """The entropy target of the learned α: −|A| for ``"auto"`` (SAC's heuristic, the paper's code)."""
