@@ -14,13 +14,15 @@ does not inflate its held-out figures; runs started before this (whose record ha
 first held-out episodes they were started with. Run the same command again to resume: it loads the checkpoint and
 continues the same curve. The curve is also written to ``--out`` (JSON) and plotted (PNG) beside it, with one held-out
 episode drawn like the paper's qualitative figure (``*_episode.png``).
-At ``--total-steps`` it evaluates on ``--final-episodes`` held-out episodes. ``--change-on-resume`` changes attributes
+At ``--total-steps`` (or once it has trained ``--budget-seconds`` of wall-clock, counted over resumes and checked
+between chunks) it evaluates on ``--final-episodes`` held-out episodes. ``--change-on-resume`` changes attributes
 of a resumed model once; ``--schedule`` changes them when the run reaches given env steps (the shipped floor agent's
 recipe in one command: docs/results.md, "A narrower policy once learned").
 """
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 
@@ -90,6 +92,12 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--total-steps", type=int, default=1_000_000)
     parser.add_argument("--chunk", type=int, default=10_000)
+    parser.add_argument(
+        "--budget-seconds",
+        type=float,
+        default=math.inf,
+        help="training wall-clock budget: no chunk starts once the run has trained this long (then the final evaluation)",
+    )
     parser.add_argument("--eval-episodes", type=int, default=50)
     parser.add_argument("--final-episodes", type=int, default=1000)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
@@ -173,7 +181,7 @@ def main() -> None:
     # re-applies the changes already due when a resumed run starts; recorded in the curve once each
     schedule = HyperparameterSchedule({int(steps): changes for steps, changes in json.loads(args.schedule).items()}, verbose=1)
     recorded = {c["scheduled"] for c in record.get("changes", []) if "scheduled" in c}
-    while model.num_timesteps < args.total_steps:
+    while model.num_timesteps < args.total_steps and train_seconds < args.budget_seconds:
         steps = min(args.chunk, args.total_steps - model.num_timesteps)
         start = time.perf_counter()
         model.learn(steps, callback=schedule, reset_num_timesteps=False, log_interval=10**9)

@@ -90,6 +90,45 @@ def test_a_finished_episode_hands_its_slot_to_the_next_one_with_a_fresh_state() 
     assert agent.calls < 3 * 200
 
 
+class DictObservation(gym.ObservationWrapper):
+    """FloorPositioning-v0 seen through a ``Dict`` space (as LightDark3D-v0's image and vector), the vector split in two."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        low, high = env.observation_space.low, env.observation_space.high
+        self.observation_space = gym.spaces.Dict(
+            {"x": gym.spaces.Box(low[:2], high[:2]), "d": gym.spaces.Box(low[2:], high[2:])}
+        )
+
+    def observation(self, obs):
+        return {"x": obs[:2], "d": obs[2:]}
+
+
+class DictScriptedAgent(ScriptedAgent):
+    """The scripted agent for ``DictObservation``: checks that each step's batch is a dict of (n, ...) arrays."""
+
+    def __init__(self) -> None:
+        self.batches: list[dict] = []
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        assert isinstance(obs, dict) and set(obs) == {"x", "d"}
+        assert obs["x"].shape == (len(episode_start), 2) and obs["x"].dtype == np.float32
+        self.batches.append({k: v.copy() for k, v in obs.items()})
+        return super().predict(np.concatenate([obs["x"], obs["d"]], axis=1))
+
+
+def test_dict_observations_are_batched_per_key_and_give_the_same_episodes() -> None:
+    flat = evaluate_pomdp(ScriptedAgent(), ENV_ID, n_episodes=8, batch_size=3)
+    agent = DictScriptedAgent()
+    result = evaluate_pomdp(agent, lambda: DictObservation(gym.make(ENV_ID)), n_episodes=8, batch_size=3)
+    # the same episodes, step for step: each slot's new observation (and each new episode's first) reached the agent
+    assert result.episode_lengths == flat.episode_lengths
+    assert result.episode_successes == flat.episode_successes
+    first = gym.make(ENV_ID).reset(seed=HELD_OUT_SEED_OFFSET)[0]
+    np.testing.assert_array_equal(agent.batches[0]["x"][0], first[:2])
+    assert not np.array_equal(agent.batches[1]["x"], agent.batches[0]["x"])  # the batch follows the episodes
+
+
 def test_a_dualsmc_model_is_evaluated_through_predict_with_its_belief_rmse() -> None:
     model = DualSMC(
         "MlpPolicy",

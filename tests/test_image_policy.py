@@ -9,6 +9,7 @@ from gymnasium import spaces
 
 from sb3_dualsmc import DualSMC
 from sb3_dualsmc.common.buffers import BeliefDictReplayBuffer
+from sb3_dualsmc.common.evaluation import evaluate_pomdp
 from sb3_dualsmc.common.networks import ImageEncoder
 
 TINY_IMAGE = {
@@ -156,3 +157,11 @@ def test_a_light_dark_episode_is_recorded_and_drawn(trained: DualSMC, tmp_path) 
     assert record["observations"][0]["image"].shape == (3, 32, 32) and record["particles"][0].shape == (12, 5)
     path = plot_light_dark_episode(record, tmp_path / "episode.png", n_frames=3)
     assert path.stat().st_size > 20_000
+
+
+def test_the_held_out_protocol_evaluates_a_model_on_dict_observations(trained: DualSMC) -> None:
+    result = evaluate_pomdp(trained, lambda: small_env(max_steps=15), n_episodes=3, batch_size=2)
+    assert len(result.episode_lengths) == 3 and all(1 <= n <= 15 for n in result.episode_lengths)
+    # the belief mean after each observation against info["state"] (5-D): a finite RMSE per step
+    assert result.rmse_per_step is not None and len(result.rmse_per_step) == max(result.episode_lengths)
+    assert np.all(np.isfinite(result.rmse_per_step)) and result.mean_rmse > 0

@@ -84,6 +84,22 @@ class FrameStackAgent:
         return action, stacked
 
 
+def _stack_observations(observations: list) -> np.ndarray | dict[str, np.ndarray]:
+    """One batch from per-env observations: an array (n, ...), or for ``Dict`` spaces a dict of such arrays."""
+    if isinstance(observations[0], dict):
+        return {key: np.stack([o[key] for o in observations]) for key in observations[0]}
+    return np.stack(observations)
+
+
+def _set_observation(batch: np.ndarray | dict[str, np.ndarray], i: int, observation: Any) -> None:
+    """Write env ``i``'s observation into the batch, in place."""
+    if isinstance(batch, dict):
+        for key, value in observation.items():
+            batch[key][i] = value
+    else:
+        batch[i] = observation
+
+
 def evaluate_pomdp(
     model: Any,
     env_id: str | Callable[[], gym.Env],
@@ -136,7 +152,7 @@ def evaluate_pomdp(
             next_episode += 1
             obs_list.append(obs)
             true_states.append(info.get("state"))
-        obs = np.stack(obs_list)
+        obs = _stack_observations(obs_list)
         true_state = np.stack(true_states) if all(s is not None for s in true_states) else None
         state, episode_start = None, np.ones(n_slots, dtype=bool)
         while (episode >= 0).any():
@@ -154,7 +170,7 @@ def evaluate_pomdp(
                     rmse_sum[t] += float(np.linalg.norm(means[i] - true_state[i]))
                     rmse_count[t] += 1
                 o, r, terminated, truncated, info = envs[i].step(actions[i])
-                obs[i] = o
+                _set_observation(obs, i, o)
                 if true_state is not None:
                     if "state" not in info:
                         raise KeyError("the environment's step() info has no 'state' although reset() gave one")
@@ -167,7 +183,8 @@ def evaluate_pomdp(
                     if bar is not None:
                         bar.update(1)
                     if next_episode < n_episodes:
-                        obs[i], info = envs[i].reset(seed=seed_offset + next_episode)
+                        o, info = envs[i].reset(seed=seed_offset + next_episode)
+                        _set_observation(obs, i, o)
                         if true_state is not None:
                             true_state[i] = info["state"]
                         episode[i] = next_episode
