@@ -2,7 +2,7 @@
 How often undirected exploration meets LightDark3D-v0's goal and its traps: the reward a learner can find before it
 has learned anything.
 
-    python benchmarks/light_dark_exploration.py [--episodes 300] [--out benchmarks/results/light_dark_exploration.json]
+    python benchmarks/light_dark_exploration.py [--episodes 2000] [--out benchmarks/results/light_dark_exploration.json]
 
 Runs ``--episodes`` episodes (seeds 0, 1, ...; images off, so only the dynamics and rewards) of each of:
 
@@ -11,7 +11,8 @@ Runs ``--episodes`` episodes (seeds 0, 1, ...; images off, so only the dynamics 
   floor config's ``noise_type``), clipped to the action bounds;
 * ``ou``: the noise alone on a zero action (what the noise adds to a policy that has collapsed to going straight);
 
-and prints (and writes as JSON) the share of episodes that end at the goal (+100), in a trap (−100) or at the step
+through the held-out protocol's episode loop (``evaluate_pomdp``, 50 episodes side by side), and prints (and
+writes as JSON) the share of episodes that end at the goal (+100), in a trap (−100) or at the step
 limit, and the mean episode length.
 """
 
@@ -22,47 +23,64 @@ from pathlib import Path
 
 import numpy as np
 from _results import machine  # benchmarks/_results.py (the script's folder is on sys.path)
+from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise, VectorizedActionNoise
+
+
+class RandomExplorer:
+    """
+    Undirected exploration acting through ``predict``: uniform actions and/or Ornstein-Uhlenbeck noise (σ = 0.5,
+    θ = 0.15, one process per episode slot, restarted with each episode), clipped to [-1, 1].
+
+    :param uniform: draw the base action uniformly from [-1, 1] (else the base action is 0: going straight)
+    :param noise: add the OU noise
+    :param seed: seed of the uniform draws and of the noise
+    """
+
+    def __init__(self, uniform: bool, noise: bool, seed: int = 0) -> None:
+        self.uniform, self.noise = uniform, noise
+        self.rng = np.random.default_rng(seed)
+        self.seed = seed
+        self.processes = None
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        n = len(episode_start)
+        action = self.rng.uniform(-1, 1, (n, 1)) if self.uniform else np.zeros((n, 1))
+        if self.noise:
+            if self.processes is None:
+                np.random.seed(self.seed)  # OrnsteinUhlenbeckActionNoise draws from numpy's global generator
+                self.processes = VectorizedActionNoise(OrnsteinUhlenbeckActionNoise(np.zeros(1), 0.5 * np.ones(1)), n)
+            self.processes.reset(np.flatnonzero(episode_start))
+            action = action + self.processes()
+        return np.clip(action, -1, 1).astype(np.float32), state
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--episodes", type=int, default=300)
+    parser.add_argument("--episodes", type=int, default=2000)
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "light_dark_exploration.json"))
     args = parser.parse_args()
 
     import dualsmc_envs  # noqa: F401  (registers LightDark3D-v0)
     import gymnasium as gym
-    from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
+
+    from sb3_dualsmc.common.evaluation import evaluate_pomdp
 
     results: dict = {}
-    for policy in ("uniform", "uniform+ou", "ou"):
-        rng = np.random.default_rng(0)
-        env = gym.make("LightDark3D-v0", render_images=False)
-        goal = trap = 0
-        lengths = []
-        for episode in range(args.episodes):
-            env.reset(seed=episode)
-            np.random.seed(episode)  # OrnsteinUhlenbeckActionNoise draws from numpy's global generator
-            noise = OrnsteinUhlenbeckActionNoise(np.zeros(1), 0.5 * np.ones(1), theta=0.15)
-            steps, reward = 0, 0.0
-            terminated = truncated = False
-            while not (terminated or truncated):
-                action = rng.uniform(-1, 1, 1) if policy.startswith("uniform") else np.zeros(1)
-                if policy.endswith("ou"):
-                    action = action + noise()
-                _, reward, terminated, truncated, _ = env.step(np.clip(action, -1, 1).astype(np.float32))
-                steps += 1
-            goal += reward >= 100
-            trap += reward <= -100
-            lengths.append(steps)
-        env.close()
-        results[policy] = {
-            "goal": goal / args.episodes,
-            "trap": trap / args.episodes,
-            "time_limit": 1 - (goal + trap) / args.episodes,
-            "mean_length": float(np.mean(lengths)),
+    for policy, uniform, noise in (("uniform", True, False), ("uniform+ou", True, True), ("ou", False, True)):
+        result = evaluate_pomdp(
+            RandomExplorer(uniform, noise),
+            lambda: gym.make("LightDark3D-v0", render_images=False),
+            n_episodes=args.episodes,
+            seed_offset=0,
+        )
+        r = results[policy] = {
+            "goal": result.success_rate,
+            "trap": result.false_target_rate,
+            "time_limit": 1
+            - result.success_rate
+            - result.false_target_rate,  # an episode ends at the goal, a trap or the limit
+            "mean_length": float(np.mean(result.episode_lengths)),
         }
-        r = results[policy]
         print(
             f"{policy:>10}: goal {r['goal']:.1%}, trap {r['trap']:.1%}, time limit {r['time_limit']:.1%}, "
             f"mean length {r['mean_length']:.0f}"

@@ -142,7 +142,7 @@ def evaluate_pomdp(
     # Each slot runs episodes one after another: when its episode ends, the next unstarted one (in seed order) takes
     # its place with episode_start = True, so that every predict call acts for a full batch of running episodes.
     episode = np.full(n_slots, -1)  # the episode each slot runs (-1: none left)
-    obs_list: list[np.ndarray] = []
+    obs_list: list = []  # arrays, or dicts of arrays for Dict spaces
     true_states: list[np.ndarray | None] = []
     next_episode = 0
     try:
