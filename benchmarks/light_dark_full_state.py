@@ -95,11 +95,9 @@ def main() -> None:
     if args.algo == "sac":
         model = SAC("MlpPolicy", env, policy_kwargs={"net_arch": [128, 128]}, **common)
     else:
+        entry = zoo.config_entry(zoo.ALGO, "LightDark3D-v0", ROOT / "zoo_configs")
         column_b = {
-            "n_trajectories": 10,
-            "planning_horizon": 10,
-            "planner_resample_every": 1,
-            "buffer_size": 50_000,
+            **{key: entry[key] for key in ("n_trajectories", "planning_horizon", "planner_resample_every", "buffer_size")},
             "policy_kwargs": {"net_arch": {"transition": [128, 128, 128], "critic": [128, 128], "actor": [128, 128]}},
         }
         kwargs = zoo.constructor_kwargs({**common, **column_b, **json.loads(args.kwargs)}, n_actions=1)
