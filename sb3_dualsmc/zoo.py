@@ -660,12 +660,12 @@ def _saved_env_maker(env_id: str, model_path: str) -> Any:
 def _row(name: str, result: Any) -> str:
     rmse = f"{result.mean_rmse:13.3f}" if result.mean_rmse is not None else f"{'-':>13}"
     return (
-        f"{name:<14}{100 * result.success_rate:8.1f} %{result.mean_steps:8.1f}{100 * result.false_target_rate:12.1f} %"
+        f"{name:<14}{100 * result.success_rate:8.1f} %{result.mean_steps:8.1f}{100 * result.false_target_rate:17.1f} %"
         f"{result.mean_return:9.1f}{rmse}"
     )
 
 
-TABLE_HEADER = f"{'mode':<14}{'success':>10}{'steps':>8}{'false target':>14}{'return':>9}{'filter RMSE':>13}"
+TABLE_HEADER = f"{'mode':<14}{'success':>10}{'steps':>8}{'false target/trap':>19}{'return':>9}{'filter RMSE':>13}"
 
 
 def _json_safe(value: Any) -> Any:

@@ -29,7 +29,8 @@ class EvaluationResult:
     :param n_episodes: episodes run
     :param success_rate: share of episodes that reached the true target (0-1)
     :param mean_steps: mean length of the successful episodes (NaN if none)
-    :param false_target_rate: share of episodes that received a −100 false-target reward at least once
+    :param false_target_rate: share of episodes that received a −100 reward at least once (a false target on the floor,
+        a trap in the light-dark maze)
     :param mean_return: mean undiscounted return
     :param rmse_per_step: filter RMSE at each time step, averaged over the episodes still running (None without belief)
     :param mean_rmse: RMSE averaged over all steps of all episodes (None without belief)
