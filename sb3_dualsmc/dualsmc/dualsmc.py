@@ -2,7 +2,7 @@
 
 import math
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import fields, is_dataclass
 from functools import cache, partial
 from typing import Any, ClassVar, NamedTuple, TypeVar
@@ -66,14 +66,25 @@ class LossTerm(NamedTuple):
 
 def _backward(term: LossTerm) -> None:
     """Accumulate the gradient of one loss term into its parameters' ``.grad``."""
-    loss = term.compute()
-    if term.parameters is None:
+    _backward_loss(term.compute(), term.parameters)
+
+
+def _backward_loss(loss: th.Tensor, parameters: list[th.Tensor] | None) -> None:
+    if parameters is None:
         loss.backward()
         return
-    grads = th.autograd.grad(loss, term.parameters, allow_unused=True)
-    for param, grad in zip(term.parameters, grads, strict=True):
+    grads = th.autograd.grad(loss, parameters, allow_unused=True)
+    for param, grad in zip(parameters, grads, strict=True):
         if grad is not None:
             param.grad = grad if param.grad is None else param.grad + grad
+
+
+def _backward_losses(losses: list[tuple[th.Tensor, list[th.Tensor] | None]], threads: int | None = None) -> None:
+    """The backward passes of losses whose forward passes have run (``async_update``'s worker)."""
+    if threads is not None:
+        th.set_num_threads(threads)
+    for loss, parameters in losses:
+        _backward_loss(loss, parameters)
 
 
 def _backward_all(terms: list[LossTerm], threads: int | None = None) -> None:
@@ -81,6 +92,15 @@ def _backward_all(terms: list[LossTerm], threads: int | None = None) -> None:
         th.set_num_threads(threads)
     for term in terms:
         _backward(term)
+
+
+class _PendingUpdate(NamedTuple):
+    """A gradient update whose backward pass runs on the worker thread (``async_update``); its optimizer step is
+    applied by :meth:`DualSMC._finish_update`."""
+
+    future: Future
+    optimizers: list[th.optim.Optimizer]
+    logs: dict[str, list[float]]
 
 
 @cache
@@ -173,6 +193,14 @@ class DualSMC(OffPolicyAlgorithm):
         are faster: while ``learn`` runs, acting and each update thread get ``torch.get_num_threads() // 2`` intra-op
         threads. ``"auto"``: on CPU when torch may use two threads or more and several envs are acted for in one batch
         (with one env, acting at half the threads costs what the update gains: docs/results.md, "Speed")
+    :param async_update: overlap each ``train`` call's last gradient update with the next env step: its batch, its
+        random draws and its forward passes run on the calling thread, its backward pass on a worker thread while
+        the agent acts (filter update and planner), and its optimizer step is applied before the next update and at
+        the end of ``learn``. Acting then uses the parameters of one update earlier (as if the update came one
+        env step later); everything else, and every random draw, is as without it, and the run stays reproducible
+        under a seed. While ``learn`` runs, acting and the worker get ``torch.get_num_threads() // 2`` intra-op threads
+        each, so it pays with two threads or more. A model saved while an update is pending (a callback during
+        ``learn``) holds the parameters that acting uses, without the pending update.
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
     :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π (eq. 3).
@@ -248,6 +276,7 @@ class DualSMC(OffPolicyAlgorithm):
         discriminator_uniform_negatives: int = 0,
         mixed_precision: bool | str = "auto",
         parallel_update: bool | str = "auto",
+        async_update: bool = False,
         full_observation: bool = False,
         planner_entropy_coef: str | float = "auto",
         ent_coef: str | float = "auto",
@@ -311,7 +340,9 @@ class DualSMC(OffPolicyAlgorithm):
         self.discriminator_uniform_negatives = discriminator_uniform_negatives
         self.mixed_precision = mixed_precision
         self.parallel_update = parallel_update
+        self.async_update = async_update
         self._update_pool: ThreadPoolExecutor | None = None
+        self._pending_update: _PendingUpdate | None = None
         self._thread_budget: int | None = None  # the caller's torch threads, while learn() runs
         self.full_observation = full_observation
         self.planner_entropy_coef = planner_entropy_coef
@@ -415,6 +446,8 @@ class DualSMC(OffPolicyAlgorithm):
             raise ValueError(f"mixed_precision must be True, False or 'auto', got {self.mixed_precision!r}")
         if self.parallel_update not in (True, False, "auto"):
             raise ValueError(f"parallel_update must be True, False or 'auto', got {self.parallel_update!r}")
+        if not isinstance(self.async_update, bool | np.bool_):
+            raise ValueError(f"async_update must be True or False, got {self.async_update!r}")
         if not 0.0 <= float(self.exploration_episodes) <= 1.0:
             raise ValueError(f"exploration_episodes is a probability in [0, 1], got {self.exploration_episodes!r}")
         if not 0.0 <= float(self.proposer_fraction) <= 1.0:
@@ -555,6 +588,7 @@ class DualSMC(OffPolicyAlgorithm):
         "exploration_episodes",
         "mixed_precision",
         "parallel_update",
+        "async_update",
     )
 
     def set_hyperparameters(self, **changes: Any) -> None:
@@ -567,6 +601,7 @@ class DualSMC(OffPolicyAlgorithm):
 
         :param changes: hyperparameter names (see ``SETTABLE_HYPERPARAMETERS``) and their new values
         """
+        self._finish_update()  # a pending update belongs to the old hyperparameters
         unknown = sorted(set(changes) - set(self.SETTABLE_HYPERPARAMETERS))
         if unknown:
             raise ValueError(
@@ -987,7 +1022,41 @@ class DualSMC(OffPolicyAlgorithm):
             parallel = bool(self.parallel_update)
         return max(1, budget // 2) if parallel else None
 
+    def _split_threads(self) -> int | None:
+        """Intra-op threads of the calling thread and of the worker while ``learn`` runs (None: all of them for one)."""
+        if self.async_update:
+            return max(1, (self._thread_budget or th.get_num_threads()) // 2)
+        return self._parallel_threads()
+
+    def _apply_update(self, optimizers: list[th.optim.Optimizer]) -> None:
+        """The optimizer step of one gradient update (Algorithm 2, line 6) and the critic target's Polyak average."""
+        for opt in optimizers:
+            opt.step()
+        polyak_update(self.policy.critic.parameters(), self.policy.critic_target.parameters(), self.tau)
+        self._n_updates += 1
+
+    def _record_update_logs(self, logs: dict[str, list[float]]) -> None:
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for name, values in logs.items():
+            self.logger.record(f"train/{name}", float(np.mean(values)))
+
+    def _finish_update(self) -> None:
+        """Wait for the update left pending by ``async_update`` (re-raising its error) and apply its optimizer step."""
+        pending, self._pending_update = self._pending_update, None
+        if pending is None:
+            return
+        pending.future.result()
+        self._apply_update(pending.optimizers)
+        self._record_update_logs(pending.logs)
+
+    def _discard_update(self) -> None:
+        """Drop a pending update without applying it (after an error, or when other parameters are loaded)."""
+        pending, self._pending_update = self._pending_update, None
+        if pending is not None:
+            pending.future.exception()  # waits; the error, if any, is not raised again
+
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        self._finish_update()  # the update that async_update left running during the last env step
         policy = self.policy
         policy.set_training_mode(True)
         optimizers = [policy.optimizer]
@@ -996,11 +1065,11 @@ class DualSMC(OffPolicyAlgorithm):
         self._update_learning_rate(optimizers)
         logs: dict[str, list[float]] = {}
         per_thread = self._parallel_threads()
-        if per_thread is not None and self._update_pool is None:
+        if (per_thread is not None or self.async_update) and self._update_pool is None:
             self._update_pool = ThreadPoolExecutor(1, thread_name_prefix="dualsmc-update")
         generator = th.Generator(device=self.device)
 
-        for _ in range(gradient_steps):
+        for step in range(gradient_steps):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[arg-type]
             for opt in optimizers:
                 opt.zero_grad(set_to_none=True)
@@ -1016,6 +1085,15 @@ class DualSMC(OffPolicyAlgorithm):
             else:
                 terms = []
             terms.append(LossTerm(partial(self._rl_losses, data, logs, generator)))
+            if self.async_update and step == gradient_steps - 1:
+                # Every random draw and every forward pass runs here; the backward pass (which reads the saved
+                # tensors and writes only .grad) overlaps the next env step, and the optimizer step waits for it.
+                losses = [(term.compute(), term.parameters) for term in terms]
+                pool = self._update_pool
+                assert pool is not None
+                future = pool.submit(_backward_losses, losses, self._split_threads())
+                self._pending_update = _PendingUpdate(future, optimizers, logs)
+                return
             if per_thread is not None and len(terms) > 1:
                 threads = th.get_num_threads()
                 th.set_num_threads(per_thread)  # two teams of the full budget would oversubscribe the cores
@@ -1029,15 +1107,8 @@ class DualSMC(OffPolicyAlgorithm):
                     th.set_num_threads(threads)
             else:
                 _backward_all(terms)
-
-            for opt in optimizers:
-                opt.step()
-            polyak_update(policy.critic.parameters(), policy.critic_target.parameters(), self.tau)
-
-        self._n_updates += gradient_steps
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        for name, values in logs.items():
-            self.logger.record(f"train/{name}", float(np.mean(values)))
+            self._apply_update(optimizers)
+        self._record_update_logs(logs)
 
     # --- acting as a user does -----------------------------------------------------------------------------------
     def _check_observation(self, observation: Any) -> tuple[np.ndarray | dict[str, np.ndarray], bool]:
@@ -1157,7 +1228,7 @@ class DualSMC(OffPolicyAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "_planner_copies"]
         acting += ["_planner_copies_version", "last_plan", "last_summary", "last_belief_mean", "_update_pool"]
-        acting += ["_thread_budget"]
+        acting += ["_thread_budget", "_pending_update"]
         return [*super()._excluded_save_params(), *acting]
 
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
@@ -1165,6 +1236,7 @@ class DualSMC(OffPolicyAlgorithm):
             from stable_baselines3.common.save_util import load_from_zip_file
 
             _, load_path_or_dict, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)
+        self._discard_update()  # its gradient belongs to the parameters being replaced
         params = dict(load_path_or_dict)
         optimizer = params.get("policy.optimizer")
         if optimizer is not None and len(optimizer.get("param_groups", [])) > 1:
@@ -1195,12 +1267,13 @@ class DualSMC(OffPolicyAlgorithm):
     ) -> SelfDualSMC:
         # With the parallel update, the caller's torch threads are shared out: half of them for acting and for each of
         # the update's two threads (restored afterwards).
+        # So does async_update: half for acting, half for the worker's backward pass.
         self._thread_budget = th.get_num_threads()
-        per_thread = self._parallel_threads()
+        per_thread = self._split_threads()
         if per_thread is not None:
             th.set_num_threads(per_thread)
         try:
-            return super().learn(
+            super().learn(
                 total_timesteps=total_timesteps,
                 callback=callback,
                 log_interval=log_interval,
@@ -1208,6 +1281,9 @@ class DualSMC(OffPolicyAlgorithm):
                 reset_num_timesteps=reset_num_timesteps,
                 progress_bar=progress_bar,
             )
+            self._finish_update()  # the model that learn() returns has every update applied
+            return self
         finally:
+            self._discard_update()  # after an error: the pending update is dropped
             th.set_num_threads(self._thread_budget)
             self._thread_budget = None
