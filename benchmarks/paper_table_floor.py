@@ -102,19 +102,21 @@ def report(seeds: list[int]) -> str:
     """The markdown table of the finished runs (those with a final 1,000-episode evaluation)."""
     lines = [
         "| method | paper: success | paper: steps | success (%) | steps | false target (%) | filter RMSE | env steps |"
-        " training (h) | seeds |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        " training (h) | seeds | precision |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row, (label, _, paper_success, paper_steps) in ROWS.items():
-        finals = []
+        finals, precisions = [], set()
         for seed in seeds:
             path = result_path(row, seed)
             if path.exists():
-                final = json.loads(path.read_text()).get("final")
-                if final is not None:
-                    finals.append(final)
+                record = json.loads(path.read_text())
+                if record.get("final") is not None:
+                    finals.append(record["final"])
+                    # mixed_precision="auto": bf16 on the AMX machines, float32 elsewhere (the run's parts may differ)
+                    precisions |= {"bf16 (AMX)" if part.get("bf16") else "float32" for part in record.get("machines", [])}
         if not finals:
-            lines.append(f"| {label} | {paper_success:.1f} % | {paper_steps:.1f} | not run yet | | | | | | |")
+            lines.append(f"| {label} | {paper_success:.1f} % | {paper_steps:.1f} | not run yet | | | | | | | |")
             continue
         stoch = [f["stochastic"] for f in finals]
         lines.append(
@@ -124,7 +126,8 @@ def report(seeds: list[int]) -> str:
             f"| {_cell([100 * s['false_target_rate'] for s in stoch], '.1f')} "
             f"| {_cell([s['mean_rmse'] for s in stoch], '.3f')} "
             f"| {_cell([f['env_steps'] for f in finals], '.0f')} "
-            f"| {_cell([f['train_seconds'] / 3600 for f in finals], '.2f')} | {len(finals)} |"
+            f"| {_cell([f['train_seconds'] / 3600 for f in finals], '.2f')} | {len(finals)} "
+            f"| {', '.join(sorted(precisions))} |"
         )
     return "\n".join(lines) + "\n"
 
