@@ -19,6 +19,7 @@ from stable_baselines3.common.utils import polyak_update
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_dualsmc.common.allocator import retain_freed_memory
 from sb3_dualsmc.common.buffers import BeliefDictReplayBuffer, BeliefReplayBuffer
 from sb3_dualsmc.common.networks import Observation, observation_batch_size, reduced_precision_copy, refresh_copy
 from sb3_dualsmc.common.particle_filter import (
@@ -201,6 +202,12 @@ class DualSMC(OffPolicyAlgorithm):
         under a seed. While ``learn`` runs, acting and the worker get ``torch.get_num_threads() // 2`` intra-op threads
         each, so it pays with two threads or more. A model saved while an update is pending (a callback during
         ``learn``) holds the parameters that acting uses, without the pending update.
+    :param tune_allocator: at the start of ``learn``, make glibc's malloc keep freed memory for reuse
+        (:func:`sb3_dualsmc.common.allocator.retain_freed_memory`), so that the update's few-MB tensors stop
+        page-faulting at every update (about 3,000 faults per update at the paper's floor sizes; ``learn`` 1.15×
+        faster: docs/results.md, "Speed"). It is a setting of the whole process, kept after ``learn`` returns; the
+        process's resident memory then stays at its high-water mark. ``"auto"``: on with a CPU device where the C library
+        is glibc (Linux); elsewhere it does nothing.
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
     :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π (eq. 3).
@@ -277,6 +284,7 @@ class DualSMC(OffPolicyAlgorithm):
         mixed_precision: bool | str = "auto",
         parallel_update: bool | str = "auto",
         async_update: bool = False,
+        tune_allocator: bool | str = "auto",
         full_observation: bool = False,
         planner_entropy_coef: str | float = "auto",
         ent_coef: str | float = "auto",
@@ -341,6 +349,7 @@ class DualSMC(OffPolicyAlgorithm):
         self.mixed_precision = mixed_precision
         self.parallel_update = parallel_update
         self.async_update = async_update
+        self.tune_allocator = tune_allocator
         self._update_pool: ThreadPoolExecutor | None = None
         self._pending_update: _PendingUpdate | None = None
         self._thread_budget: int | None = None  # the caller's torch threads, while learn() runs
@@ -448,6 +457,8 @@ class DualSMC(OffPolicyAlgorithm):
             raise ValueError(f"parallel_update must be True, False or 'auto', got {self.parallel_update!r}")
         if not isinstance(self.async_update, bool | np.bool_):
             raise ValueError(f"async_update must be True or False, got {self.async_update!r}")
+        if self.tune_allocator not in (True, False, "auto"):
+            raise ValueError(f"tune_allocator must be True, False or 'auto', got {self.tune_allocator!r}")
         if not 0.0 <= float(self.exploration_episodes) <= 1.0:
             raise ValueError(f"exploration_episodes is a probability in [0, 1], got {self.exploration_episodes!r}")
         if not 0.0 <= float(self.proposer_fraction) <= 1.0:
@@ -589,6 +600,7 @@ class DualSMC(OffPolicyAlgorithm):
         "mixed_precision",
         "parallel_update",
         "async_update",
+        "tune_allocator",
     )
 
     def set_hyperparameters(self, **changes: Any) -> None:
@@ -1268,6 +1280,8 @@ class DualSMC(OffPolicyAlgorithm):
         # With the parallel update, the caller's torch threads are shared out: half of them for acting and for each of
         # the update's two threads (restored afterwards).
         # So does async_update: half for acting, half for the worker's backward pass.
+        if self.tune_allocator is True or (self.tune_allocator == "auto" and self.device.type == "cpu"):
+            retain_freed_memory()  # the update's large tensors reuse freed pages instead of faulting in new ones
         self._thread_budget = th.get_num_threads()
         per_thread = self._split_threads()
         if per_thread is not None:
