@@ -6,14 +6,10 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
-from tiny import TINY
+from tiny import tiny_model
 
 from sb3_dualsmc import DualSMC
 from sb3_dualsmc.dualsmc import dualsmc as dualsmc_module
-
-
-def tiny_model(seed: int = 0, **overrides) -> DualSMC:
-    return DualSMC("MlpPolicy", "FloorPositioning-v0", seed=seed, **{**TINY, **overrides})
 
 
 class InlineExecutor:

@@ -9,16 +9,12 @@ from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
-from tiny import TINY
+from tiny import TINY, tiny_model
 
 from sb3_dualsmc import DualSMC
 from sb3_dualsmc.common.buffers import BeliefReplayBuffer
 
 ENV_ID = "FloorPositioning-v0"
-
-
-def tiny_model(env=ENV_ID, seed: int = 0, **overrides) -> DualSMC:
-    return DualSMC("MlpPolicy", env, seed=seed, **{**TINY, **overrides})
 
 
 def short_episodes(n_envs: int = 1, steps: int = 12, vec_env_cls=DummyVecEnv):

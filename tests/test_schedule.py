@@ -4,6 +4,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from tiny import TINY
+from tiny import tiny_model as shared_tiny_model
 
 from sb3_dualsmc import DualSMC
 from sb3_dualsmc.common.callbacks import HyperparameterSchedule
@@ -12,7 +13,7 @@ ENV_ID = "FloorPositioning-v0"
 
 
 def tiny_model(**overrides) -> DualSMC:
-    return DualSMC("MlpPolicy", ENV_ID, seed=0, **{**TINY, "target_entropy": 0.0, **overrides})
+    return shared_tiny_model(ENV_ID, **{"target_entropy": 0.0, **overrides})
 
 
 def test_a_new_entropy_target_keeps_the_learned_alpha_and_changes_its_loss() -> None:

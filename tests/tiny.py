@@ -21,3 +21,10 @@ TINY = {
     "batch_size": 16,
     "policy_kwargs": TINY_POLICY_KWARGS,
 }
+
+
+def tiny_model(env="FloorPositioning-v0", seed: int = 0, **overrides):
+    """DualSMC with the tiny configuration on ``env`` (an id or an env), ``overrides`` taking precedence."""
+    from sb3_dualsmc import DualSMC
+
+    return DualSMC("MlpPolicy", env, seed=seed, **{**TINY, **overrides})
