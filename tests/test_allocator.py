@@ -1,5 +1,6 @@
 """``tune_allocator``: glibc's malloc keeps freed memory, so that the update's large tensors stop page-faulting."""
 
+import json
 import subprocess
 import sys
 import textwrap
@@ -25,12 +26,14 @@ FAULTS_PER_UPDATE = textwrap.dedent(
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     for _ in range(10):
         model.train(1, 128)
-    print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 10)
+    faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 10
+    checksum = sum(float(p.double().sum()) for p in model.policy.parameters())
+    print(json.dumps([faults, checksum.hex()]))
     """
 )
 
 
-def faults_per_update(tune_allocator: bool) -> float:
+def faults_per_update_and_checksum(tune_allocator: bool) -> tuple[float, str]:
     result = subprocess.run(
         [sys.executable, "-c", FAULTS_PER_UPDATE, "true" if tune_allocator else "false"],
         capture_output=True,
@@ -38,16 +41,22 @@ def faults_per_update(tune_allocator: bool) -> float:
         check=True,
         timeout=300,
     )
-    return float(result.stdout.strip().splitlines()[-1])
+    faults, checksum = json.loads(result.stdout.strip().splitlines()[-1])
+    return faults, checksum
 
 
 @pytest.mark.skipif(not allocator.glibc_available(), reason="mallopt is glibc's (Linux)")
 def test_the_update_stops_page_faulting_once_freed_memory_is_kept() -> None:
     """At a batch of 128 transitions × (1 + 16 + 16) discriminator rows, each update touches thousands of fresh
-    pages with glibc's default thresholds; with the tuned allocator, it reuses the pages freed by the last one."""
-    default, tuned = faults_per_update(False), faults_per_update(True)
+    pages with glibc's default thresholds; with the tuned allocator, it reuses the pages freed by the last one. Where
+    the memory comes from changes nothing that is computed: the same seed trains the same parameters, bit for bit."""
+    (default, default_checksum), (tuned, tuned_checksum) = (
+        faults_per_update_and_checksum(False),
+        faults_per_update_and_checksum(True),
+    )
     assert default > 1000
     assert tuned < 0.05 * default
+    assert tuned_checksum == default_checksum
 
 
 def test_learn_applies_the_setting_for_a_cpu_model_unless_switched_off(monkeypatch) -> None:
