@@ -28,6 +28,21 @@ def paper_sizes_model(n_envs: int, seed: int, kwargs: dict[str, Any], device: st
     return model
 
 
+def timed(fn: Any, repeats: int, warmup: int = 2) -> float:
+    """Median milliseconds of ``fn()`` over ``repeats`` calls, after ``warmup`` calls that are not timed."""
+    import statistics
+    import time
+
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return 1e3 * statistics.median(times)
+
+
 def cpu_model() -> str:
     """The CPU's model name (``/proc/cpuinfo``, else ``platform``)."""
     try:

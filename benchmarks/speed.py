@@ -20,9 +20,13 @@ import resource
 import time
 from pathlib import Path
 
-import numpy as np
 import torch as th
-from _results import machine, paper_sizes_model, write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
+from _results import (
+    machine,
+    paper_sizes_model,
+    timed,
+    write_labelled,
+)  # benchmarks/_results.py (the script's folder is on sys.path)
 
 
 def rss_mb() -> float:
@@ -32,18 +36,6 @@ def rss_mb() -> float:
 
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-
-
-def timed(fn, repeats: int) -> float:
-    """Median milliseconds of ``fn()`` over ``repeats`` calls (after two warm-up calls)."""
-    fn()
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times))
 
 
 def main() -> None:

@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _results import machine, write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
+from _results import machine, timed, write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
 
 
 def measure(kwargs: dict, n_envs: int, threads: int, learn_steps: int, seed: int) -> dict[str, float]:
@@ -40,18 +40,10 @@ def measure(kwargs: dict, n_envs: int, threads: int, learn_steps: int, seed: int
     for _ in range(10):
         model.train(1, model.batch_size)
 
-    def median_ms(fn, repeats: int) -> float:
-        times = []
-        for _ in range(repeats):
-            start = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - start)
-        return 1e3 * float(np.median(times))
-
     faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    update_ms = median_ms(lambda: model.train(1, model.batch_size), 40)
+    update_ms = timed(lambda: model.train(1, model.batch_size), 40, warmup=0)
     faults_per_update = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults) / 40
-    acting_ms = median_ms(lambda: model.predict(obs, state=state), 100)
+    acting_ms = timed(lambda: model.predict(obs, state=state), 100, warmup=0)
     model.learning_starts = 0
     start = time.perf_counter()
     model.learn(learn_steps, reset_num_timesteps=False)
