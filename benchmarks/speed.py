@@ -21,12 +21,9 @@ import time
 from pathlib import Path
 
 import torch as th
-from _results import (
-    machine,
-    paper_sizes_model,
-    timed,
-    write_labelled,
-)  # benchmarks/_results.py (the script's folder is on sys.path)
+
+# benchmarks/_results.py (the script's folder is on sys.path)
+from _results import machine, paper_sizes_model, timed, write_labelled
 
 
 def rss_mb() -> float:

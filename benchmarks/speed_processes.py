@@ -24,13 +24,14 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _results import machine, timed, write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
+
+# benchmarks/_results.py (the script's folder is on sys.path)
+from _results import machine, paper_sizes_model, timed, write_labelled
 
 
 def measure(kwargs: dict, n_envs: int, threads: int, learn_steps: int, seed: int) -> dict[str, float]:
     """One process's figures (run in the child)."""
-    import torch as th
-    from _results import paper_sizes_model
+    import torch as th  # in the child only: the parent just starts processes
 
     th.set_num_threads(threads)
     model = paper_sizes_model(n_envs, seed, kwargs)  # its learn() applies the process-wide settings (tune_allocator)

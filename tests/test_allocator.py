@@ -6,9 +6,8 @@ import sys
 import textwrap
 
 import pytest
-from tiny import TINY
+from tiny import tiny_model
 
-from sb3_dualsmc import DualSMC
 from sb3_dualsmc.common import allocator
 from sb3_dualsmc.dualsmc import dualsmc as dualsmc_module
 
@@ -64,14 +63,14 @@ def test_learn_applies_the_setting_for_a_cpu_model_unless_switched_off(monkeypat
     monkeypatch.setattr(dualsmc_module, "retain_freed_memory", lambda: calls.append(1) or True)
     for setting, expected in (("auto", 1), (True, 1), (False, 0)):
         calls.clear()
-        model = DualSMC("MlpPolicy", "FloorPositioning-v0", seed=0, device="cpu", tune_allocator=setting, **TINY)
+        model = tiny_model(device="cpu", tune_allocator=setting)
         model.learn(5)
         assert len(calls) == expected, setting
 
 
 def test_bad_settings_are_refused() -> None:
     with pytest.raises(ValueError, match="tune_allocator must be True, False or 'auto'"):
-        DualSMC("MlpPolicy", "FloorPositioning-v0", tune_allocator="yes", **TINY)
+        tiny_model(tune_allocator="yes")
     with pytest.raises(ValueError, match="mmap_threshold must lie in"):
         allocator.retain_freed_memory(mmap_threshold=64 * 2**20)
     with pytest.raises(ValueError, match="trim_threshold must be > 0"):

@@ -4,8 +4,8 @@ Keep freed memory in the process, so that the large tensors of a gradient update
 A DualSMC update allocates and frees the same few-MB tensors (the discriminator's batch of B × (1 + 2 × negatives)
 rows, their gradients) at every step. glibc's malloc serves blocks above its mmap threshold with fresh ``mmap`` pages
 and returns freed memory at the top of the heap to the system once it exceeds its trim threshold; both make the next
-update touch new pages: about 3,000 page faults per update at the paper's floor sizes, 4-5 ms of a 30 ms update
-(docs/results.md, "Speed"). Raising both thresholds keeps the freed pages mapped for reuse, which is what
+update touch new pages: about 3,000 page faults per update at the paper's floor sizes (one env: update 38.5 → 27.8 ms
+without them; docs/results.md, "Speed"). Raising both thresholds keeps the freed pages mapped for reuse, which is what
 jemalloc or tcmalloc (the allocators PyTorch's CPU performance guide recommends through ``LD_PRELOAD``) do by
 default. The cost: the process's resident memory stays at its high-water mark instead of shrinking after a peak.
 
@@ -14,6 +14,7 @@ in ``learn`` and only with ``tune_allocator`` on (see :class:`sb3_dualsmc.DualSM
 """
 
 import ctypes
+import functools
 import platform
 
 # mallopt(3) parameters (malloc.h)
@@ -27,8 +28,10 @@ MAX_MMAP_THRESHOLD = 32 * 2**20
 _applied: tuple[int, int, int] | None = None
 
 
+@functools.cache
 def glibc_available() -> bool:
-    """Whether this process runs on glibc (Linux), whose ``mallopt`` :func:`retain_freed_memory` calls."""
+    """Whether this process runs on glibc (Linux), whose ``mallopt`` :func:`retain_freed_memory` calls (cached:
+    ``platform.libc_ver`` reads the interpreter's binary)."""
     return platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
 
 

@@ -204,10 +204,10 @@ class DualSMC(OffPolicyAlgorithm):
         ``learn``) holds the parameters that acting uses, without the pending update.
     :param tune_allocator: at the start of ``learn``, make glibc's malloc keep freed memory for reuse
         (:func:`sb3_dualsmc.common.allocator.retain_freed_memory`), so that the update's few-MB tensors stop
-        page-faulting at every update (about 3,000 faults per update at the paper's floor sizes; ``learn`` 1.15×
-        faster: docs/results.md, "Speed"). It is a setting of the whole process, kept after ``learn`` returns; the
-        process's resident memory then stays at its high-water mark. ``"auto"``: on with a CPU device where the C library
-        is glibc (Linux); elsewhere it does nothing.
+        page-faulting at every update (about 3,000 faults per update at the paper's floor sizes; with one env,
+        ``learn`` 19.0 → 25.9 env steps/s, with 8 envs within noise: docs/results.md, "Speed"). It is a setting of
+        the whole process, kept after ``learn`` returns; the process's resident memory then stays at its high-water
+        mark. ``"auto"``: on with a CPU device where the C library is glibc (Linux); elsewhere it does nothing.
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
     :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π (eq. 3).
@@ -1277,11 +1277,11 @@ class DualSMC(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfDualSMC:
+        if self.tune_allocator is True or (self.tune_allocator == "auto" and self.device.type == "cpu"):
+            retain_freed_memory()  # the update's large tensors reuse freed pages instead of faulting in new ones
         # With the parallel update, the caller's torch threads are shared out: half of them for acting and for each of
         # the update's two threads (restored afterwards).
         # So does async_update: half for acting, half for the worker's backward pass.
-        if self.tune_allocator is True or (self.tune_allocator == "auto" and self.device.type == "cpu"):
-            retain_freed_memory()  # the update's large tensors reuse freed pages instead of faulting in new ones
         self._thread_budget = th.get_num_threads()
         per_thread = self._split_threads()
         if per_thread is not None:
