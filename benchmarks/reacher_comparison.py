@@ -15,6 +15,8 @@ return of every training episode so far. ``--report-only`` writes ``benchmarks/r
 returns to ``benchmarks/results/reacher_table.md``: over the last 100 training episodes, and of each final model on
 ``--eval-episodes`` held-out episodes (seeds disjoint from training) acting through ``predict``, sampling and not.
 ``--plot-particles`` draws ``benchmarks/results/reacher_particles.png`` from the DualSMC run of ``--seeds[0]``.
+``--results-name NAME`` writes ``NAME_curves.*``, ``NAME_table.md`` and ``NAME_particles.*`` instead (a set of runs
+that must not overwrite the figures of another).
 """
 
 import argparse
@@ -99,6 +101,9 @@ def train(method: str, seed: int, args: argparse.Namespace) -> None:
     static = list(getattr(model, "static_state_dims", None) or ())
     if static and "static_state_dims" not in record:  # from the start, or from a resume of an older checkpoint
         record["static_state_dims"] = {"dims": static, "from_episode": len(record["returns"])}
+    observed = [list(pair) for pair in getattr(model, "observed_state_dims", None) or ()]
+    if observed and "observed_state_dims" not in record:
+        record["observed_state_dims"] = {"pairs": observed, "from_episode": len(record["returns"])}
 
     class Returns(BaseCallback):
         def _on_step(self) -> bool:
@@ -151,7 +156,9 @@ def held_out_returns(method: str, run_dir: Path, record: dict[str, Any], episode
     return result
 
 
-def report(methods: list[str], seeds: list[int], runs_dir: Path, eval_episodes: int = 100) -> dict[str, Any]:
+def report(
+    methods: list[str], seeds: list[int], runs_dir: Path, eval_episodes: int = 100, name: str = "reacher"
+) -> dict[str, Any]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -194,16 +201,18 @@ def report(methods: list[str], seeds: list[int], runs_dir: Path, eval_episodes: 
     ax.set(xlabel="training episodes", ylabel=f"mean return ({WINDOW}-episode windows)", title=ENV_ID)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(RESULTS / "reacher_curves.png", dpi=100)
+    fig.savefig(RESULTS / f"{name}_curves.png", dpi=100)
     plt.close(fig)
-    (RESULTS / "reacher_curves.json").write_text(json.dumps(curves, indent=1))
+    (RESULTS / f"{name}_curves.json").write_text(json.dumps(curves, indent=1))
     table = "\n".join(lines) + "\n"
-    (RESULTS / "reacher_table.md").write_text(table)
+    (RESULTS / f"{name}_table.md").write_text(table)
     print(table)
     return curves
 
 
-def plot_particles(seed: int, runs_dir: Path, episode_seed: int = 10_000_000, n_episodes: int = 50) -> Path:
+def plot_particles(
+    seed: int, runs_dir: Path, episode_seed: int = 10_000_000, n_episodes: int = 50, name: str = "reacher"
+) -> Path:
     """The belief over the target (state dimensions 6, 7) at several steps of one held-out episode, top-down, and its
     error and spread per time step over ``n_episodes`` held-out episodes (also written to reacher_particles.json)."""
     import gymnasium as gym
@@ -233,7 +242,7 @@ def plot_particles(seed: int, runs_dir: Path, episode_seed: int = 10_000_000, n_
         if terminated or truncated:
             break
     over_time = target_belief_over_time(model, n_episodes)
-    (RESULTS / "reacher_particles.json").write_text(json.dumps(over_time, indent=1))
+    (RESULTS / f"{name}_particles.json").write_text(json.dumps(over_time, indent=1))
     fig, axes = plt.subplots(1, len(frames) + 1, figsize=(3 * (len(frames) + 1), 3.3))
     for ax, (t, image, spread, error) in zip(axes, frames, strict=False):
         ax.imshow(image)
@@ -245,7 +254,7 @@ def plot_particles(seed: int, runs_dir: Path, episode_seed: int = 10_000_000, n_
     ax.legend(fontsize=7)
     fig.suptitle("DualSMC on ModifiedReacher-v0: belief particles over the hidden target (purple)")
     fig.tight_layout()
-    path = RESULTS / "reacher_particles.png"
+    path = RESULTS / f"{name}_particles.png"
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
@@ -290,19 +299,24 @@ def main() -> None:
     parser.add_argument("--report-only", action="store_true")
     parser.add_argument("--eval-episodes", type=int, default=100, help="held-out episodes for each final model")
     parser.add_argument("--plot-particles", action="store_true")
+    parser.add_argument(
+        "--results-name",
+        default="reacher",
+        help="prefix of the files written to benchmarks/results/ (NAME_curves.png/json, NAME_table.md, NAME_particles.*)",
+    )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     import dualsmc_envs  # noqa: F401  (registers the domain)
 
     RESULTS.mkdir(parents=True, exist_ok=True)
     if args.plot_particles:
-        print(plot_particles(args.seeds[0], Path(args.runs_dir), n_episodes=args.eval_episodes))
+        print(plot_particles(args.seeds[0], Path(args.runs_dir), n_episodes=args.eval_episodes, name=args.results_name))
         return
     if not args.report_only:
         for seed in args.seeds:
             for method in args.methods:
                 train(method, seed, args)
-    report(args.methods, args.seeds, Path(args.runs_dir), args.eval_episodes)
+    report(args.methods, args.seeds, Path(args.runs_dir), args.eval_episodes, args.results_name)
 
 
 if __name__ == "__main__":
