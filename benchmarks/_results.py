@@ -7,6 +7,9 @@ import platform
 from pathlib import Path
 from typing import Any
 
+#: Exit status of a training script whose run folder another process is training (EX_TEMPFAIL).
+RUN_LOCKED_EXIT = 75
+
 #: The paper's floor-positioning sizes (K, N, M, H and the batch) at which the speed targets are stated.
 PAPER_FLOOR_SIZES = {"n_particles": 100, "n_trajectories": 30, "top_m": 3, "planning_horizon": 10, "batch_size": 64}
 
@@ -93,3 +96,28 @@ def plot_per_step(curves: dict[str, list[float]], ylabel: str, title: str, path:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def lock_run_dir(run_dir: Path) -> Any:
+    """
+    Hold an exclusive lock on ``run_dir`` for as long as the returned file stays open (the process's life): two
+    processes that resumed the same run would overwrite each other's checkpoints. The lock is ``flock`` on
+    ``run_dir/lock``, released by the system when its holder exits, also when it is killed. Exits with
+    :data:`RUN_LOCKED_EXIT` and a message naming the holder's pid if another process holds it.
+    """
+    import fcntl
+    import sys
+
+    handle = open(Path(run_dir) / "lock", "a+")  # noqa: SIM115  (kept open: the lock lives as long as the file)
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "unknown"
+        print(f"{run_dir} is being trained by another process (pid {holder}); not starting a second one", file=sys.stderr)
+        sys.exit(RUN_LOCKED_EXIT)
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"{os.getpid()}\n")
+    handle.flush()
+    return handle

@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 import torch as th
-from _results import machine  # benchmarks/_results.py (the script's folder is on sys.path)
+from _results import lock_run_dir, machine  # benchmarks/_results.py (the script's folder is on sys.path)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -143,6 +143,7 @@ def main() -> None:
 
     run_dir = Path(args.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    lock = lock_run_dir(run_dir)  # noqa: F841  (held until the process exits)
     out = Path(args.out) if args.out else ROOT / "benchmarks" / "results" / f"floor_positioning_seed{args.seed}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     ckpt, buffer_path, curve_path = run_dir / "model.zip", run_dir / "replay_buffer.pkl", run_dir / "curve.json"

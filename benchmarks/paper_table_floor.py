@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _results import RUN_LOCKED_EXIT  # benchmarks/_results.py (the script's folder is on sys.path)
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "table"
@@ -86,7 +87,11 @@ def run_row(row: str, seed: int, args: argparse.Namespace) -> None:
     if full:
         command.append("--full-observation")
     print(f"== {row} seed {seed}: {' '.join(command[2:])}", flush=True)
-    subprocess.run(command, check=True)
+    status = subprocess.run(command).returncode
+    if status == RUN_LOCKED_EXIT:
+        print(f"== {row} seed {seed}: skipped, another process is training it", flush=True)
+    elif status:
+        raise subprocess.CalledProcessError(status, command)
 
 
 def _cell(values: list[float], fmt: str) -> str:

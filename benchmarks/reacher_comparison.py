@@ -86,6 +86,9 @@ def train(method: str, seed: int, args: argparse.Namespace) -> None:
 
     run_dir = Path(args.runs_dir) / f"{method}_seed{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
+    from _results import lock_run_dir  # benchmarks/_results.py (the script's folder is on sys.path)
+
+    lock = lock_run_dir(run_dir)  # noqa: F841  (held until the process exits)
     ckpt, buffer_path, record_path = run_dir / "model.zip", run_dir / "replay_buffer.pkl", run_dir / "record.json"
     if ckpt.exists():
         record = json.loads(record_path.read_text())
