@@ -266,12 +266,14 @@ def plot_particles(
 def target_belief_over_time(model: Any, n_episodes: int, seed_offset: int = 10_000_000) -> dict[str, Any]:
     """
     The belief over the target (state dimensions 6, 7) along held-out episodes: per time step, the mean over episodes
-    of the distance between the belief mean and the true target, and of the belief's weighted spread around its mean.
+    of the distance between the belief mean and the true target, of the belief's weighted spread around its mean, and
+    of the effective sample size 1 / Σ w² of its K weights (K: every particle counts; 1: one particle holds the belief).
     """
     import gymnasium as gym
 
     env = gym.make(ENV_ID)
     errors, spreads = np.full((n_episodes, EPISODE_STEPS), np.nan), np.full((n_episodes, EPISODE_STEPS), np.nan)
+    ess = np.full((n_episodes, EPISODE_STEPS), np.nan)
     model.record_plans = True  # keeps the weighted belief of each predict in last_summary
     for episode in range(n_episodes):
         obs, info = env.reset(seed=seed_offset + episode)
@@ -284,11 +286,17 @@ def target_belief_over_time(model: Any, n_episodes: int, seed_offset: int = 10_0
             mean = summary.mean[0, 6:8].numpy()
             errors[episode, t] = np.linalg.norm(mean - info["state"][6:8])
             spreads[episode, t] = np.sqrt((weights[:, None] * (particles - mean) ** 2).sum())
+            ess[episode, t] = 1.0 / (weights**2).sum()
             obs, _, terminated, truncated, info = env.step(action)
             if terminated or truncated:
                 break
     env.close()
-    return {"episodes": n_episodes, "error": np.nanmean(errors, 0).tolist(), "spread": np.nanmean(spreads, 0).tolist()}
+    return {
+        "episodes": n_episodes,
+        "error": np.nanmean(errors, 0).tolist(),
+        "spread": np.nanmean(spreads, 0).tolist(),
+        "ess": np.nanmean(ess, 0).tolist(),
+    }
 
 
 def main() -> None:
