@@ -74,6 +74,11 @@ def main() -> None:
     n_envs = int(config.pop("n_envs", 1))
     frame_stack = int(config.pop("frame_stack", 1))
     run_dir = Path(args.run_dir) if args.run_dir else None
+    if run_dir:
+        from _results import lock_run_dir  # benchmarks/_results.py (the script's folder is on sys.path)
+
+        run_dir.mkdir(parents=True, exist_ok=True)
+        lock = lock_run_dir(run_dir)  # noqa: F841  (held until the process exits)
     progress_path = run_dir / "progress.json" if run_dir else None
     progress = json.loads(progress_path.read_text()) if progress_path and progress_path.exists() else None
     resumes = progress["resumes"] + 1 if progress else 0
