@@ -6,7 +6,9 @@ true target and to the belief mean.
 
     MUJOCO_GL=egl python benchmarks/reacher_z_probe.py --run-dir runs/reacher_observed/dualsmc_seed0 [--episodes 50]
 
-Prints the table and writes ``benchmarks/results/reacher_z_probe.json``. A Z that tells the target apart scores the
+``--buffer`` adds the same scores on the run's replay buffer (the data Z is trained on): its oldest and newest
+``--buffer-window`` transitions and a uniform sample, each with the stored belief mean (the belief the agent had when
+it acted). Prints the tables and writes ``benchmarks/results/reacher_z_probe.json``. A Z that tells the target apart scores the
 true target (offset 0) highest, falling with the offset; a belief that sits at ~0.06 m from the target while Z's
 logit is flat out to 0.06 m says that Z, not the resampling, limits the belief.
 """
@@ -14,6 +16,7 @@ logit is flat out to 0.06 m says that Z, not the resampling, limits the belief.
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -32,6 +35,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, nargs="+", default=[1, 5, 15, 30, 49])
     parser.add_argument("--seed-offset", type=int, default=10_000_000, help="held-out episode seeds")
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "reacher_z_probe.json"))
+    parser.add_argument("--buffer", action="store_true", help="also score the run's replay buffer (replay_buffer.pkl)")
+    parser.add_argument("--buffer-window", type=int, default=2000, help="transitions at each end of the buffer")
     args = parser.parse_args()
     th.set_num_threads(1)
     import dualsmc_envs  # noqa: F401  (registers the domain)
@@ -93,7 +98,50 @@ def main() -> None:
             f"| {t} | {cells} | {row['belief_mean_logit']:.2f} | {row['proposals_to_target_m']:.3f} | "
             f"{row['proposals_to_belief_mean_m']:.3f} |"
         )
+    if args.buffer:
+        result["buffer"] = buffer_scores(model, Path(args.run_dir) / "replay_buffer.pkl", args.buffer_window)
     Path(args.out).write_text(json.dumps(result, indent=1))
+
+
+def buffer_scores(model: Any, path: Path, window: int) -> dict[str, dict[str, float]]:
+    """Z's logit of the true state and of the stored belief mean on the oldest, the newest and a uniform sample of
+    ``window`` transitions of the replay buffer (the transitions Z is trained on, uniformly)."""
+    model.load_replay_buffer(path)
+    buffer = model.replay_buffer
+    size = buffer.buffer_size if buffer.full else buffer.pos
+    if buffer.full:  # the oldest transition sits at pos once the buffer has wrapped
+        order = (np.arange(size) + buffer.pos) % size
+    else:
+        order = np.arange(size)
+    rng = np.random.default_rng(0)
+    parts = {
+        "oldest": order[:window],
+        "newest": order[-window:],
+        "uniform": np.sort(rng.choice(size, size=min(window, size), replace=False)),
+    }
+    z_model = model.particle_filter.observation_model
+    scores = {}
+    print(f"\n| replay buffer ({size} transitions) | true state | stored belief mean | mean above true | target error (m) |")
+    print("|---|---|---|---|---|")
+    for name, index in parts.items():
+        data = buffer._get_samples(index)
+        with th.inference_mode():
+            features, _ = z_model.encode(data.observations, (data.hidden_h, data.hidden_c))
+            true = z_model.logits(features, data.states.unsqueeze(1))[:, 0]
+            mean = z_model.logits(features, data.belief_mean.unsqueeze(1))[:, 0]
+            error = (data.belief_mean[:, TARGET] - data.states[:, TARGET]).norm(dim=-1)
+        scores[name] = {
+            "true_logit": float(true.mean()),
+            "belief_mean_logit": float(mean.mean()),
+            "belief_mean_above_true": float((mean > true).float().mean()),
+            "target_error_m": float(error.mean()),
+        }
+        row = scores[name]
+        print(
+            f"| {name} {len(index)} | {row['true_logit']:.2f} | {row['belief_mean_logit']:.2f} | "
+            f"{100 * row['belief_mean_above_true']:.0f} % | {row['target_error_m']:.3f} |"
+        )
+    return scores
 
 
 if __name__ == "__main__":
