@@ -98,17 +98,22 @@ def plot_per_step(curves: dict[str, list[float]], ylabel: str, title: str, path:
     plt.close(fig)
 
 
-def lock_run_dir(run_dir: Path) -> Any:
+#: The open lock files of :func:`lock_run_dir`: a lock lives as long as its file stays open, i.e. the process's life.
+_HELD_LOCKS: list[Any] = []
+
+
+def lock_run_dir(run_dir: Path) -> None:
     """
-    Hold an exclusive lock on ``run_dir`` for as long as the returned file stays open (the process's life): two
-    processes that resumed the same run would overwrite each other's checkpoints. The lock is ``flock`` on
-    ``run_dir/lock``, released by the system when its holder exits, also when it is killed. Exits with
-    :data:`RUN_LOCKED_EXIT` and a message naming the holder's pid if another process holds it.
+    Make ``run_dir`` and hold an exclusive lock on it for the rest of the process's life: two processes that resumed
+    the same run would overwrite each other's checkpoints. The lock is ``flock`` on ``run_dir/lock``, released by the
+    system when its holder exits, also when it is killed. Exits with :data:`RUN_LOCKED_EXIT` and a message naming the
+    holder's pid if another process holds it.
     """
     import fcntl
     import sys
 
-    handle = open(Path(run_dir) / "lock", "a+")  # noqa: SIM115  (kept open: the lock lives as long as the file)
+    Path(run_dir).mkdir(parents=True, exist_ok=True)
+    handle = open(Path(run_dir) / "lock", "a+")  # noqa: SIM115  (kept open in _HELD_LOCKS)
     try:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -120,4 +125,4 @@ def lock_run_dir(run_dir: Path) -> Any:
     handle.truncate()
     handle.write(f"{os.getpid()}\n")
     handle.flush()
-    return handle
+    _HELD_LOCKS.append(handle)

@@ -77,8 +77,7 @@ def main() -> None:
     if run_dir:
         from _results import lock_run_dir  # benchmarks/_results.py (the script's folder is on sys.path)
 
-        run_dir.mkdir(parents=True, exist_ok=True)
-        lock = lock_run_dir(run_dir)  # noqa: F841  (held until the process exits)
+        lock_run_dir(run_dir)  # makes it; held until the process exits
     progress_path = run_dir / "progress.json" if run_dir else None
     progress = json.loads(progress_path.read_text()) if progress_path and progress_path.exists() else None
     resumes = progress["resumes"] + 1 if progress else 0
@@ -102,7 +101,6 @@ def main() -> None:
         model.learn(n_timesteps - model.num_timesteps, callback=WallClockBudget(seconds), reset_num_timesteps=False)
         train_seconds += time.perf_counter() - start
         if run_dir:
-            run_dir.mkdir(parents=True, exist_ok=True)
             model.save(run_dir / "model.zip")
             if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
                 model.save_replay_buffer(run_dir / "replay_buffer.pkl")

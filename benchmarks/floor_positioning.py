@@ -142,8 +142,7 @@ def main() -> None:
         return wrapper(env) if wrapper else env
 
     run_dir = Path(args.run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    lock = lock_run_dir(run_dir)  # noqa: F841  (held until the process exits)
+    lock_run_dir(run_dir)  # makes it; held until the process exits
     out = Path(args.out) if args.out else ROOT / "benchmarks" / "results" / f"floor_positioning_seed{args.seed}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     ckpt, buffer_path, curve_path = run_dir / "model.zip", run_dir / "replay_buffer.pkl", run_dir / "curve.json"

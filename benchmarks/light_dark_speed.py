@@ -24,7 +24,7 @@ import os
 import time
 from pathlib import Path
 
-from _results import machine, write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
+from _results import machine, timed, write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -76,15 +76,6 @@ def main() -> None:
         env.close()
         return float(np.median(rates)), lit / (args.steps * args.repeats)
 
-    def median_ms(fn, n: int = 300) -> float:
-        fn()
-        times = []
-        for _ in range(n):
-            start = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - start)
-        return 1e3 * float(np.median(times))
-
     load_before = os.getloadavg()
     results: dict = {}
     for name, policy, render_images in (("random", "random", True), ("route", "route", True), ("no_render", "random", False)):
@@ -96,8 +87,8 @@ def main() -> None:
     env.reset(seed=0)
     views = {"lit": np.array([-2.0, 0.6, 0.0, 1.0]), "dark": np.array([-2.0, -2.0, 0.0, 1.0])}
     for name, state in views.items():
-        results[f"observation_{name}_ms"] = median_ms(lambda state=state: env.observe_image(state))
-    results["top_down_render_ms"] = median_ms(env.render, 100)
+        results[f"observation_{name}_ms"] = timed(lambda state=state: env.observe_image(state), 300, warmup=1)
+    results["top_down_render_ms"] = timed(env.render, 100, warmup=1)
     try:
         from OpenGL import GL
 

@@ -85,10 +85,9 @@ def train(method: str, seed: int, args: argparse.Namespace) -> None:
     from stable_baselines3.common.env_util import make_vec_env
 
     run_dir = Path(args.runs_dir) / f"{method}_seed{seed}"
-    run_dir.mkdir(parents=True, exist_ok=True)
     from _results import lock_run_dir  # benchmarks/_results.py (the script's folder is on sys.path)
 
-    lock = lock_run_dir(run_dir)  # noqa: F841  (held until the process exits)
+    lock_run_dir(run_dir)  # makes it; held until the process exits
     ckpt, buffer_path, record_path = run_dir / "model.zip", run_dir / "replay_buffer.pkl", run_dir / "record.json"
     if ckpt.exists():
         record = json.loads(record_path.read_text())
@@ -286,7 +285,7 @@ def target_belief_over_time(model: Any, n_episodes: int, seed_offset: int = 10_0
             mean = summary.mean[0, 6:8].numpy()
             errors[episode, t] = np.linalg.norm(mean - info["state"][6:8])
             spreads[episode, t] = np.sqrt((weights[:, None] * (particles - mean) ** 2).sum())
-            ess[episode, t] = 1.0 / (weights**2).sum()
+            ess[episode, t] = float(summary.ess[0])
             obs, _, terminated, truncated, info = env.step(action)
             if terminated or truncated:
                 break

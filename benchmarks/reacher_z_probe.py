@@ -49,6 +49,7 @@ def main() -> None:
     pf = model.particle_filter
     angles = np.linspace(0, 2 * np.pi, DIRECTIONS, endpoint=False)
     ring = th.tensor(np.stack([np.cos(angles), np.sin(angles)], -1), dtype=th.float32)  # (16, 2)
+    offsets = th.cat([radius * ring for radius in RADII])  # (len(RADII) · 16, 2), radius-major
     per_step: dict[int, dict[str, list]] = {
         t: {"logit": [], "mean_logit": [], "prop_to_target": [], "prop_to_mean": []} for t in args.steps
     }
@@ -67,7 +68,6 @@ def main() -> None:
                     features, _ = pf.observation_model.encode(obs_t, summary.hidden_in)
                     true = th.as_tensor(info["state"], dtype=th.float32)
                     candidates = true.repeat(len(RADII) * DIRECTIONS, 1)
-                    offsets = th.cat([radius * ring for radius in RADII])
                     candidates[:, TARGET] += offsets
                     logits = pf.observation_model.logits(features, candidates.unsqueeze(0))[0].view(len(RADII), DIRECTIONS)
                     mean_logit = pf.observation_model.logits(features, summary.mean.unsqueeze(1))[0, 0]

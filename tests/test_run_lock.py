@@ -6,7 +6,7 @@ import time
 from pathlib import Path
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
-LOCK = "import sys; sys.path.insert(0, {bench!r}); from _results import lock_run_dir; h = lock_run_dir({run!r}); {then}"
+LOCK = "import sys; sys.path.insert(0, {bench!r}); from _results import lock_run_dir; lock_run_dir({run!r}); {then}"
 
 
 def _locker(run_dir: Path, then: str) -> list[str]:
