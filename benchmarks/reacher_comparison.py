@@ -15,8 +15,9 @@ return of every training episode so far. ``--report-only`` writes ``benchmarks/r
 returns to ``benchmarks/results/reacher_table.md``: over the last 100 training episodes, and of each final model on
 ``--eval-episodes`` held-out episodes (seeds disjoint from training) acting through ``predict``, sampling and not.
 ``--plot-particles`` draws ``benchmarks/results/reacher_particles.png`` from the DualSMC run of ``--seeds[0]``.
-``--results-name NAME`` writes ``NAME_curves.*``, ``NAME_table.md`` and ``NAME_particles.*`` instead (a set of runs
-that must not overwrite the figures of another).
+``--kwargs JSON`` changes the zoo entry's keys for new runs (e.g. ``'{"policy_kwargs": {"lstm_layers": 0}}'``),
+recorded in the run's record.json. ``--results-name NAME`` writes ``NAME_curves.*``, ``NAME_table.md`` and
+``NAME_particles.*`` instead (a set of runs that must not overwrite the figures of another).
 """
 
 import argparse
@@ -66,12 +67,16 @@ def _wrapper(method: str) -> Any:
     return FullyObserved if method == "smcp_full" else None
 
 
-def _make_model(method: str, seed: int) -> Any:
+def _make_model(method: str, seed: int, overrides: dict[str, Any] | None = None) -> Any:
     from stable_baselines3.common.env_util import make_vec_env
 
     from sb3_dualsmc import zoo
 
     config = _config(_algo(method))
+    for key, value in (overrides or {}).items():  # --kwargs: policy_kwargs merged key by key, the rest replaced
+        if key == "policy_kwargs":
+            value = {**zoo.constructor_kwargs(config, 1).get("policy_kwargs", {}), **value}
+        config[key] = value
     policy, n_envs = config.pop("policy"), int(config.pop("n_envs", 1))
     env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed, wrapper_class=_wrapper(method))
     if method == "smcp_full":
@@ -98,8 +103,10 @@ def train(method: str, seed: int, args: argparse.Namespace) -> None:
         if buffer_path.exists():
             model.load_replay_buffer(buffer_path)
     else:
-        model = _make_model(method, seed)
+        model = _make_model(method, seed, args.kwargs)
         record = {"method": method, "seed": seed, "returns": [], "train_seconds": 0.0}
+        if args.kwargs:
+            record["kwargs"] = args.kwargs
     static = list(getattr(model, "static_state_dims", None) or ())
     if static and "static_state_dims" not in record:  # from the start, or from a resume of an older checkpoint
         record["static_state_dims"] = {"dims": static, "from_episode": len(record["returns"])}
@@ -313,6 +320,12 @@ def main() -> None:
         "--results-name",
         default="reacher",
         help="prefix of the files written to benchmarks/results/ (NAME_curves.png/json, NAME_table.md, NAME_particles.*)",
+    )
+    parser.add_argument(
+        "--kwargs",
+        type=json.loads,
+        default=None,
+        help="JSON of constructor keys over the zoo entry for new runs (policy_kwargs merged), kept in record.json",
     )
     args = parser.parse_args()
     th.set_num_threads(args.threads)

@@ -198,3 +198,53 @@ def test_lstm_filter_regresses_the_state_and_the_planner_plans_on_its_estimate()
     again = model.last_summary.mean.clone()
     model.predict(obs)
     assert not th.allclose(again, model.last_summary.mean)
+
+
+# --- a Markov observation model (no LSTM in Z) -----------------------------------------------------------------------
+def markov_model(**overrides) -> DualSMC:
+    return tiny_model(policy_kwargs={**TINY["policy_kwargs"], "lstm_layers": 0}, **overrides)
+
+
+def test_without_an_lstm_z_scores_a_state_against_the_current_observation_alone() -> None:
+    model = markov_model()
+    z_model = model.policy.observation_model
+    assert z_model.lstm is None and not any("lstm" in name for name, _ in z_model.named_parameters())
+    hidden = z_model.initial_hidden(3, model.device)
+    assert hidden[0].shape == (3, 0, 8)
+    obs = th.tensor([[0.95, 1.05, 0.3, 0.2]] * 3)
+    states = th.rand(3, 5, 2) * th.tensor([2.0, 1.0])
+    with th.no_grad():
+        features, after = z_model.encode(obs, hidden)
+        fresh = z_model.logits(features, states)
+        # the same o_t after a different history: the with-LSTM model's score changes, this one's cannot
+        _, other_history = z_model.encode(th.tensor([[0.1, 0.2, 0.05, 0.9]] * 3), hidden)
+        again = z_model.logits(z_model.encode(obs, other_history)[0], states)
+    assert after[0].shape == (3, 0, 8)
+    th.testing.assert_close(fresh, again)
+    with_lstm = tiny_model().policy.observation_model
+    with th.no_grad():
+        h0 = with_lstm.initial_hidden(3, model.device)
+        _, moved = with_lstm.encode(th.tensor([[0.1, 0.2, 0.05, 0.9]] * 3), h0)
+        a = with_lstm.logits(with_lstm.encode(obs, h0)[0], states)
+        b = with_lstm.logits(with_lstm.encode(obs, moved)[0], states)
+    assert not th.allclose(a, b)
+
+
+def test_without_an_lstm_dualsmc_learns_saves_and_loads(tmp_path) -> None:
+    model = markov_model()
+    model.learn(80)
+    assert model.replay_buffer.hidden_h.shape[-2:] == (0, 8)
+    first = model.logger.name_to_value["train/observation_loss"]
+    assert np.isfinite(first)
+    model.save(tmp_path / "markov.zip")
+    loaded = DualSMC.load(tmp_path / "markov.zip")
+    assert loaded.policy.observation_model.lstm is None
+    obs = np.array([0.95, 1.05, 0.3, 0.2], dtype=np.float32)
+    a, _ = model.predict(obs, deterministic=True)
+    b, _ = loaded.predict(obs, deterministic=True)
+    np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_a_negative_lstm_depth_is_refused() -> None:
+    with pytest.raises(ValueError, match="lstm_layers"):
+        tiny_model(policy_kwargs={**TINY["policy_kwargs"], "lstm_layers": -1})

@@ -289,7 +289,9 @@ class RecurrentObservationEncoder(nn.Module):
     :param encoder_arch: hidden widths of the observation encoder (ignored with ``encoder``)
     :param feature_dim: size of the encoder's output, fed to the LSTM (``encoder.output_dim`` with ``encoder``)
     :param lstm_hidden_size: width of the LSTM
-    :param lstm_layers: number of stacked LSTM layers
+    :param lstm_layers: number of stacked LSTM layers; 0 for none: the feature is the encoder's output for o_t alone
+        (a Markov observation model, whose score of a state cannot depend on the earlier observations), and the
+        "LSTM state" is empty, of shape (B, 0, lstm_hidden_size)
     :param encoder: a module ``(obs, image_feature=None) -> (B, encoder.output_dim)`` features, instead of the
         :class:`MLPEncoder`
     """
@@ -308,9 +310,13 @@ class RecurrentObservationEncoder(nn.Module):
         self.normalizer = normalizer
         self.encoder = encoder if encoder is not None else MLPEncoder(obs_dim, encoder_arch, feature_dim)
         feature_dim = int(self.encoder.output_dim)
-        self.lstm = nn.LSTM(feature_dim, lstm_hidden_size, num_layers=lstm_layers, batch_first=True)
+        if lstm_layers < 0:
+            raise ValueError(f"lstm_layers must be >= 0 (0: no LSTM), got {lstm_layers}")
+        self.lstm = nn.LSTM(feature_dim, lstm_hidden_size, num_layers=lstm_layers, batch_first=True) if lstm_layers else None
         self.lstm_layers = lstm_layers
         self.lstm_hidden_size = lstm_hidden_size
+        #: size of the feature :meth:`encode` returns (the LSTM's width, or the encoder's output without an LSTM)
+        self.output_dim = lstm_hidden_size if lstm_layers else feature_dim
 
     def initial_hidden(self, batch_size: int, device: th.device) -> tuple[th.Tensor, th.Tensor]:
         """Zero LSTM state, each of shape (batch, layers, hidden) (batch first, unlike ``nn.LSTM``)."""
@@ -335,6 +341,8 @@ class RecurrentObservationEncoder(nn.Module):
         """
         h, c = hidden
         x = self.encoder(obs, image_feature)
+        if self.lstm is None:  # no memory: the feature of o_t alone, the (empty) state passed through
+            return x, hidden
         h_new, c_new = [], []
         # nn.LSTM's equations for one step, written out on its own parameters (same state dict): for a single step
         # this is ~2.5x faster than the fused kernel when acting and ~1.5x in training (fewer layout conversions).
@@ -382,7 +390,7 @@ class ObservationModel(RecurrentObservationEncoder):
         encoder: nn.Module | None = None,
     ) -> None:
         super().__init__(obs_dim, normalizer, encoder_arch, feature_dim, lstm_hidden_size, lstm_layers, encoder)
-        self.head = SplitInputMLP(lstm_hidden_size, normalizer.feature_dim, head_arch, 1)
+        self.head = SplitInputMLP(self.output_dim, normalizer.feature_dim, head_arch, 1)
 
     def logits(self, features: th.Tensor, states: th.Tensor) -> th.Tensor:
         """
@@ -647,7 +655,7 @@ class LSTMStateEstimator(RecurrentObservationEncoder):
         encoder: nn.Module | None = None,
     ) -> None:
         super().__init__(obs_dim, normalizer, encoder_arch, feature_dim, lstm_hidden_size, lstm_layers, encoder)
-        self.head = mlp(lstm_hidden_size, head_arch, normalizer.center.shape[0])
+        self.head = mlp(self.output_dim, head_arch, normalizer.center.shape[0])
 
     def estimate(self, features: th.Tensor) -> th.Tensor:
         """The state estimate from the LSTM feature, (B, D)."""

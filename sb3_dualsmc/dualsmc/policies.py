@@ -57,7 +57,8 @@ class DualSMCPolicy(BasePolicy):
     :param net_arch: hidden widths: one list for every network, or a dict overriding keys of ``DEFAULT_NET_ARCH``
     :param observation_feature_dim: size of Z's observation feature (the LSTM's input)
     :param lstm_hidden_size: width of Z's LSTM
-    :param lstm_layers: depth of Z's LSTM
+    :param lstm_layers: depth of Z's LSTM; 0: no LSTM, Z scores a state against o_t alone (a Markov observation
+        model: the history enters only through the particle weights, as in a Bayes filter); the paper's is 2
     :param proposer_feature_dim: size of P's observation feature
     :param proposer_noise_dim: size of P's noise ε
     :param image_feature_dim: size of the shared image encoder's output (``Dict`` observations)
