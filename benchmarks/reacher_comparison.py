@@ -36,6 +36,7 @@ EPISODE_STEPS = 50
 METHODS = {
     "dualsmc": "DualSMC (adversarial PF)",
     "smcp_full": "SMCP, full observation",
+    "dualsmc_true_likelihood": "DualSMC, the env's likelihood in place of Z (oracle filter)",
     "sac": "SAC",
     "ppo_lstm": "RecurrentPPO",
 }
@@ -52,7 +53,54 @@ def _config(algo: str) -> dict[str, Any]:
 
 def _algo(method: str) -> str:
     """The zoo algorithm of a method: SMCP with full observation is DualSMC planning on the true state."""
-    return "dualsmc" if method in ("dualsmc", "smcp_full") else method
+    return "dualsmc" if method in ("dualsmc", "smcp_full", "dualsmc_true_likelihood") else method
+
+
+class TrueLikelihood(th.nn.Module):
+    """
+    Stands in for DualSMC's Z inside its particle filter (not in Z's training, which goes on unused): the env's own
+    likelihood of the distance reading, log Z(o_t, s) = −(r_t − ‖fingertip(s) − target(s)‖)² / 2σ² (up to a
+    constant), as a logit whose log-sigmoid is that log-likelihood. The LSTM state's shape and everything else of the
+    filter (particles, proposer, resampling, T) stay the model's. A diagnostic: what the rest of DualSMC makes of a
+    perfect observation model.
+    """
+
+    def __init__(self, z_model: th.nn.Module, sigma: float) -> None:
+        super().__init__()
+        self.z_model, self.sigma = z_model, sigma
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return super().__getattr__(name)
+        except AttributeError:
+            return getattr(self.z_model, name)
+
+    def image_feature(self, obs: Any) -> None:
+        return None
+
+    def encode(self, obs: th.Tensor, hidden: Any, *extra: Any) -> tuple[th.Tensor, Any]:
+        return obs, hidden  # the "feature" is the observation itself
+
+    def logits(self, obs: th.Tensor, states: th.Tensor) -> th.Tensor:
+        from dualsmc_envs.modified_reacher import LINK_LENGTHS
+
+        c0, c1, s0, s1 = states[..., 0], states[..., 1], states[..., 2], states[..., 3]
+        c01, s01 = c0 * c1 - s0 * s1, s0 * c1 + c0 * s1
+        tip = th.stack([LINK_LENGTHS[0] * c0 + LINK_LENGTHS[1] * c01, LINK_LENGTHS[0] * s0 + LINK_LENGTHS[1] * s01], -1)
+        distance = (tip - states[..., 6:8]).norm(dim=-1)
+        log_likelihood = -0.5 * ((obs[:, 6:7] - distance) / self.sigma) ** 2
+        p = 0.5 * log_likelihood.exp()  # logit(p) has log σ(logit) = log p = log-likelihood − log 2
+        return p.log() - (-p).log1p()
+
+
+def _prepare(method: str, model: Any) -> Any:
+    """A method's change to a built or loaded model: the oracle filter's likelihood in place of Z."""
+    if method == "dualsmc_true_likelihood":
+        import dualsmc_envs.modified_reacher as reacher
+
+        filt = model.particle_filter
+        filt.observation_model = TrueLikelihood(filt.observation_model, reacher.OBS_NOISE_STD)
+    return model
 
 
 def _algo_class(method: str) -> Any:
@@ -82,7 +130,7 @@ def _make_model(method: str, seed: int, overrides: dict[str, Any] | None = None)
     if method == "smcp_full":
         config["full_observation"] = True
     kwargs = zoo.constructor_kwargs(config, env.action_space.shape[0])
-    return _algo_class(method)(policy, env, seed=seed, verbose=0, **kwargs)
+    return _prepare(method, _algo_class(method)(policy, env, seed=seed, verbose=0, **kwargs))
 
 
 def train(method: str, seed: int, args: argparse.Namespace) -> None:
@@ -99,7 +147,7 @@ def train(method: str, seed: int, args: argparse.Namespace) -> None:
         n_envs = int(_config(_algo(method)).get("n_envs", 1))
         seed_now = seed + 1000 * len(record["returns"])
         env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed_now, wrapper_class=_wrapper(method))
-        model = _algo_class(method).load(ckpt, env=env)
+        model = _prepare(method, _algo_class(method).load(ckpt, env=env))
         if buffer_path.exists():
             model.load_replay_buffer(buffer_path)
     else:
@@ -150,7 +198,7 @@ def held_out_returns(method: str, run_dir: Path, record: dict[str, Any], episode
     from sb3_dualsmc.common.evaluation import evaluate_pomdp
 
     load_kwargs = {"buffer_size": 1} if method != "ppo_lstm" else {}  # off-policy: no replay buffer needed to act
-    model = _algo_class(method).load(run_dir / "model.zip", device="cpu", **load_kwargs)
+    model = _prepare(method, _algo_class(method).load(run_dir / "model.zip", device="cpu", **load_kwargs))
     wrapper = _wrapper(method)
 
     def make_env() -> gym.Env:

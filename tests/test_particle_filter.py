@@ -533,6 +533,57 @@ def test_taking_an_observed_component_as_observed_leaves_more_effective_particle
     assert ess[((0, 0),)] > 5 * ess[()]
 
 
+# --- regularised resampling (resample_jitter) ---------------------------------------------------------------------
+
+
+def spread_belief(pf: ParticleFilter, n_envs: int = 1) -> Belief:
+    """A belief of K particles drawn from N(0, diag(0.1², 0.3²)) with uniform weights."""
+    belief = pf.initial_belief(n_envs, th.device("cpu"), gen(0))
+    belief.particles = th.randn(belief.particles.shape, generator=gen(1)) * th.tensor([0.1, 0.3])
+    return belief
+
+
+def test_without_jitter_the_resampled_particles_are_copies_of_their_ancestors():
+    pf = make_filter(n_particles=500, proposer_fraction=0.0)
+    belief = spread_belief(pf)
+    resampled = pf.resample(belief, th.zeros(1, 2), gen(2))
+    ancestors = {tuple(p.tolist()) for p in belief.particles[0]}
+    assert all(tuple(p.tolist()) in ancestors for p in resampled.particles[0])
+
+
+def test_jitter_moves_each_resampled_particle_by_h_times_the_beliefs_weighted_std():
+    """Musso et al.'s regularised resampling: the resampled cloud's variance is (1 + h²) times the belief's."""
+    h = 0.5
+    pf = make_filter(n_particles=4000, proposer_fraction=0.0, resample_jitter=h)
+    belief = spread_belief(pf)
+    resampled = pf.resample(belief, th.zeros(1, 2), gen(2))
+    ancestors = {tuple(p.tolist()) for p in belief.particles[0]}
+    assert not any(tuple(p.tolist()) in ancestors for p in resampled.particles[0])
+    std = resampled.particles[0].std(0)
+    th.testing.assert_close(std, belief.particles[0].std(0) * math.sqrt(1 + h**2), rtol=0.05, atol=0.0)
+    # the weighted std: weights concentrated on one half of the cloud set the kernel's width from that half only
+    right = belief.particles[0, :, 1] > 0
+    belief.log_weights = th.where(right, 0.0, -1e9).unsqueeze(0).log_softmax(-1)
+    scale = pf._jitter_scale(belief.particles, belief.log_weights.exp())
+    expected = h * belief.particles[0, right].std(0, unbiased=False)
+    th.testing.assert_close(scale[0, 0], expected, rtol=1e-4, atol=1e-6)
+
+
+def test_jitter_leaves_the_observed_components_as_observed():
+    pf = make_filter(n_particles=200, proposer_fraction=0.0, resample_jitter=0.5, observed_dims=[(0, 0)])
+    belief, _ = pf.update(spread_belief(pf), th.tensor([[0.25, 0.0]]))
+    resampled = pf.resample(belief, th.tensor([[0.25, 0.0]]), gen(2))
+    assert th.equal(resampled.particles[0, :, 0], th.full((200,), 0.25))
+    hidden_before = set(belief.particles[0, :, 1].tolist())
+    assert not any(v in hidden_before for v in resampled.particles[0, :, 1].tolist())  # the hidden one moved
+
+
+@pytest.mark.parametrize("value", [-0.1, float("nan"), float("inf"), "silverman"])
+def test_invalid_jitter_is_refused(value):
+    with pytest.raises(ValueError, match="resample_jitter"):
+        make_filter(resample_jitter=value)
+
+
 def test_belief_round_trips_through_numpy():
     pf = make_filter()
     belief, _ = pf.update(pf.initial_belief(2, th.device("cpu"), gen(0)), th.zeros(2, 2))

@@ -248,3 +248,12 @@ def test_without_an_lstm_dualsmc_learns_saves_and_loads(tmp_path) -> None:
 def test_a_negative_lstm_depth_is_refused() -> None:
     with pytest.raises(ValueError, match="lstm_layers"):
         tiny_model(policy_kwargs={**TINY["policy_kwargs"], "lstm_layers": -1})
+
+
+def test_resample_jitter_reaches_the_filter_and_can_be_changed_on_a_trained_model() -> None:
+    model = tiny_model(resample_jitter=0.3)
+    assert model.particle_filter.resample_jitter == 0.3
+    model.set_hyperparameters(resample_jitter=0.0)
+    assert model.particle_filter.resample_jitter == 0.0
+    with pytest.raises(ValueError, match="resample_jitter"):
+        tiny_model(resample_jitter=-1.0)

@@ -134,6 +134,12 @@ class ParticleFilter:
     :param observed_dims: pairs (i, j) of a state component i that the observation holds without noise as its
         component j: every particle (predicted, kept or proposed) takes the observed value before it is weighted
         (:meth:`condition`); flat (tensor) observations only
+    :param resample_jitter: h, the bandwidth of a regularised resampling (Musso, Oudjane & Le Gland 2001): each
+        particle kept by the resampling moves by h · σ ⊙ ε, ε ~ N(0, I), σ the belief's weighted standard deviation
+        per state component (the observed components are then reset to their observed values). 0: off, the
+        paper's filter. Without it a component that T keeps fixed (a static target) is never rejuvenated: the cloud
+        can only shrink onto the prior's draws nearest the truth. Musso et al.'s optimal Gaussian-kernel bandwidth
+        is h = (4 / (d + 2))^(1 / (d + 4)) · K^(−1 / (d + 4)) for d hidden components (0.46 for d = 2, K = 100)
     """
 
     def __init__(
@@ -150,6 +156,7 @@ class ParticleFilter:
         resample_threshold: float | None = None,
         proposer_decay: float = 1.0,
         observed_dims: Sequence[tuple[int, int]] = (),
+        resample_jitter: float = 0.0,
     ) -> None:
         if n_particles < 1:
             raise ValueError(f"n_particles (K) must be >= 1, got {n_particles}")
@@ -165,8 +172,11 @@ class ParticleFilter:
             raise ValueError(f"resample_threshold must lie in (0, 1] (a share of K), got {resample_threshold}")
         if not 0.0 < proposer_decay <= 1.0:
             raise ValueError(f"proposer_decay must lie in (0, 1], got {proposer_decay}")
+        if not (isinstance(resample_jitter, int | float) and np.isfinite(resample_jitter) and resample_jitter >= 0):
+            raise ValueError(f"resample_jitter (the kernel bandwidth h) must be a finite number >= 0, got {resample_jitter!r}")
         self.resample_threshold = resample_threshold
         self.proposer_decay = proposer_decay
+        self.resample_jitter = float(resample_jitter)
         self.observed_dims = tuple((int(i), int(j)) for i, j in observed_dims)
         # (state indices, observation indices) of observed_dims, built once: condition() runs every filter step
         self._observed_index = (
@@ -278,12 +288,14 @@ class ParticleFilter:
         cached = self._image_feature
         extra = (cached[1],) if cached is not None and cached[0] is obs else ()  # the shared image feature of o_t
         weights, dim = belief.log_weights.exp(), belief.particles.shape[-1]
+        jitter = self._jitter_scale(belief.particles, weights)  # (E, 1, D), None when off
         if self.proposer_decay == 1.0 or self.n_proposed == 0:  # constant share: K' drawn by weight, K − K' proposed
             n_kept = self.n_particles - self.n_proposed
             parts = []
             if n_kept > 0:
                 ancestors = self.resample_scheme(weights, n_kept, generator)
-                parts.append(belief.particles.gather(1, ancestors.unsqueeze(-1).expand(-1, -1, dim)))
+                kept = belief.particles.gather(1, ancestors.unsqueeze(-1).expand(-1, -1, dim))
+                parts.append(self._rejuvenate(kept, jitter, generator))
             if self.n_proposed > 0:
                 assert self.proposer is not None
                 parts.append(self.proposer(obs, self.n_proposed, generator, *extra))
@@ -297,7 +309,7 @@ class ParticleFilter:
             # sorted along the CDF)
             order = th.rand(ancestors.shape, device=ancestors.device, generator=generator).argsort(dim=1)
             ancestors = ancestors.gather(1, order)
-            kept = belief.particles.gather(1, ancestors.unsqueeze(-1).expand(-1, -1, dim))
+            kept = self._rejuvenate(belief.particles.gather(1, ancestors.unsqueeze(-1).expand(-1, -1, dim)), jitter, generator)
             proposals = self.proposer(obs, self.n_proposed, generator, *extra)
             slot = th.arange(self.n_particles, device=ancestors.device).unsqueeze(0)
             which = (slot - n_kept).clamp(0, self.n_proposed - 1)
@@ -310,6 +322,22 @@ class ParticleFilter:
             particles=th.where(due.view(-1, 1, 1), particles, belief.particles),
             log_weights=th.where(due.view(-1, 1), uniform, belief.log_weights),
         )
+
+    def _jitter_scale(self, particles: th.Tensor, weights: th.Tensor) -> th.Tensor | None:
+        """h · the belief's weighted standard deviation per component, (E, 1, D); None without ``resample_jitter``."""
+        if self.resample_jitter == 0.0:
+            return None
+        w = weights.unsqueeze(-1)
+        mean = (w * particles).sum(1, keepdim=True)
+        return self.resample_jitter * (w * (particles - mean).pow(2)).sum(1, keepdim=True).sqrt()
+
+    @staticmethod
+    def _rejuvenate(particles: th.Tensor, scale: th.Tensor | None, generator: th.Generator | None) -> th.Tensor:
+        """The regularised resampling's move: each resampled particle plus a Gaussian kernel draw of std ``scale``."""
+        if scale is None:
+            return particles
+        noise = th.randn(particles.shape, device=particles.device, dtype=particles.dtype, generator=generator)
+        return particles + scale * noise
 
     def is_due(self, belief: Belief) -> th.Tensor:
         """(E,) booleans: the environments whose resampling is due, by schedule or (adaptive) by ESS."""

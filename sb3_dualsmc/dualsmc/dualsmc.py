@@ -164,6 +164,9 @@ class DualSMC(OffPolicyAlgorithm):
         instead of every ``resample_every`` steps (None: the paper's fixed schedule)
     :param proposer_decay: the proposed share decays as proposer_fraction × proposer_decay^t over the episode's
         filter steps t (1.0: constant; the paper mentions both)
+    :param resample_jitter: h, the bandwidth of a regularised resampling: each resampled particle moves by h times
+        the belief's weighted std per component, so that components T keeps fixed are rejuvenated (0: off, the
+        paper's filter; see :class:`~sb3_dualsmc.common.particle_filter.ParticleFilter`)
     :param proposer_loss: how the proposer P is trained: ``"adversarial"`` (fool Z, the paper's method), ``"l2"``
         (regress the proposals to the true state), ``"density"`` (DPF-style: maximise the likelihood of the true state
         under a Gaussian mixture of the proposals) or ``"none"`` (no proposer: all K particles are resampled)
@@ -275,6 +278,7 @@ class DualSMC(OffPolicyAlgorithm):
         resampling: str = "multinomial",
         resample_threshold: float | None = None,
         proposer_decay: float = 1.0,
+        resample_jitter: float = 0.0,
         proposer_loss: str = "adversarial",
         density_bandwidth: float = 0.1,
         planner: str = "dualsmc",
@@ -340,6 +344,7 @@ class DualSMC(OffPolicyAlgorithm):
         self.resampling = resampling
         self.resample_threshold = resample_threshold
         self.proposer_decay = proposer_decay
+        self.resample_jitter = resample_jitter
         self.proposer_loss = proposer_loss
         self.density_bandwidth = density_bandwidth
         self.planner_type = planner
@@ -572,6 +577,7 @@ class DualSMC(OffPolicyAlgorithm):
                 resampling=self.resampling,
                 resample_threshold=self.resample_threshold,
                 proposer_decay=self.proposer_decay,
+                resample_jitter=self.resample_jitter,
                 observed_dims=self.observed_state_dims,
             )
         self.planner = SMCPlanner(self.n_trajectories, self.planning_horizon, self.planner_resample_every, self.resampling)
@@ -587,6 +593,7 @@ class DualSMC(OffPolicyAlgorithm):
         "proposer_loss",
         "proposer_fraction",
         "proposer_decay",
+        "resample_jitter",
         "density_bandwidth",
         "discriminator_negatives",
         "discriminator_uniform_negatives",
