@@ -4,11 +4,12 @@ target (a grid over Reacher's target disc, uniform prior, the env's own likeliho
 with the fingertip known from the observed joints) along held-out episodes, against the trained agent's belief.
 
     MUJOCO_GL=egl python benchmarks/reacher_exact_posterior.py --run-dir runs/reacher_observed/dualsmc_seed0 \
-        [--episodes 50] [--label NAME] [--expert] [--true-likelihood] [--proposer-fraction F] \
+        [--episodes 50] [--label NAME] [--expert | --expert-on-posterior] [--true-likelihood] [--proposer-fraction F] \
         [--resample-jitter H] [--exact-filter]
 
 The agent acts through ``predict`` (sampling) on its own belief; ``--expert`` instead replays the filter probe's
-expert (torques towards the true target, reacher_filter_probe.expert_action), with the agent's filter tracking it.
+expert (torques towards the true target, reacher_filter_probe.expert_action), with the agent's filter tracking it;
+``--expert-on-posterior`` aims the same expert at the exact posterior's mean (what knowing only the readings costs).
 ``--true-likelihood`` swaps Z inside the agent's filter for the env's likelihood (the same K particles, proposer,
 resampling and T), ``--proposer-fraction`` and ``--resample-jitter`` change the share of proposals at each
 resampling and its regularisation: which part of the filter loses what the readings hold. ``--exact-filter`` has the
@@ -67,6 +68,11 @@ def main() -> None:
     parser.add_argument("--seed-offset", type=int, default=10_000_000, help="held-out episode seeds")
     parser.add_argument("--expert", action="store_true", help="act with the probe's expert instead of the agent")
     parser.add_argument(
+        "--expert-on-posterior",
+        action="store_true",
+        help="the expert aims at the exact posterior's mean instead of the true target (a partially observed expert)",
+    )
+    parser.add_argument(
         "--true-likelihood", action="store_true", help="the agent's filter weighs its particles by the env's likelihood, not Z"
     )
     parser.add_argument(
@@ -119,14 +125,17 @@ def main() -> None:
                 state, first[:] = exact_belief(model, state, targets, log_post, rng), False
             action, state = model.predict(obs, state=state, episode_start=first)  # the agent's filter tracks o_t
             first[:] = False
-            if args.expert:
-                action = expert_action(info["state"], t, rng)
             tip = ModifiedReacherEnv.fingertip_position(info["state"])
             distance = np.linalg.norm(targets - tip, axis=-1)
             log_post += -0.5 * ((obs[6] - distance) / sigma) ** 2  # the env's likelihood of the reading r_t
             weights = np.exp(log_post - log_post.max())
             weights /= weights.sum()
             mean = weights @ targets
+            if args.expert or args.expert_on_posterior:  # the expert's torques towards the true target or the mean
+                aim = np.array(info["state"], copy=True)
+                if args.expert_on_posterior:
+                    aim[6:8] = mean
+                action = expert_action(aim, t, rng)
             true = info["state"][6:8]
             belief = model.last_summary.mean[0, 6:8].numpy()
             exact_error[episode, t] = np.linalg.norm(mean - true)
@@ -150,7 +159,7 @@ def main() -> None:
     }
     result = {
         "run_dir": args.run_dir,
-        "actor": "expert" if args.expert else "agent",
+        "actor": "expert on the exact posterior" if args.expert_on_posterior else "expert" if args.expert else "agent",
         "agent_filter": "exact posterior" if args.exact_filter else "true likelihood" if args.true_likelihood else "Z",
         "proposer_fraction": model.proposer_fraction,
         "resample_jitter": model.resample_jitter,
