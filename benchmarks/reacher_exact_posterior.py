@@ -161,7 +161,7 @@ def main() -> None:
         "run_dir": args.run_dir,
         "actor": "expert on the exact posterior" if args.expert_on_posterior else "expert" if args.expert else "agent",
         "agent_filter": "exact posterior" if args.exact_filter else "true likelihood" if args.true_likelihood else "Z",
-        "proposer_fraction": model.proposer_fraction,
+        "proposer_fraction": model.particle_filter.n_proposed / model.particle_filter.n_particles,  # 0 without P
         "resample_jitter": model.resample_jitter,
         "episodes": args.episodes,
         "obs_noise_std": sigma,
