@@ -82,15 +82,25 @@ class TrueLikelihood(th.nn.Module):
         return obs, hidden  # the "feature" is the observation itself
 
     def logits(self, obs: th.Tensor, states: th.Tensor) -> th.Tensor:
-        from dualsmc_envs.modified_reacher import LINK_LENGTHS
+        from dualsmc_envs.modified_reacher import ModifiedReacherEnv
 
-        c0, c1, s0, s1 = states[..., 0], states[..., 1], states[..., 2], states[..., 3]
-        c01, s01 = c0 * c1 - s0 * s1, s0 * c1 + c0 * s1
-        tip = th.stack([LINK_LENGTHS[0] * c0 + LINK_LENGTHS[1] * c01, LINK_LENGTHS[0] * s0 + LINK_LENGTHS[1] * s01], -1)
-        distance = (tip - states[..., 6:8]).norm(dim=-1)
+        # the env's own noise-free reading of each particle (its kinematics), observation component 6
+        distance = th.as_tensor(ModifiedReacherEnv.observe(states.cpu().numpy())[..., 6], device=states.device)
         log_likelihood = -0.5 * ((obs[:, 6:7] - distance) / self.sigma) ** 2
         p = 0.5 * log_likelihood.exp()  # logit(p) has log σ(logit) = log p = log-likelihood − log 2
         return p.log() - (-p).log1p()
+
+
+def load_run(run_dir: Path | str, with_buffer: bool = False) -> Any:
+    """The DualSMC model of a run folder on the CPU, with its replay buffer (``with_buffer``) or a 1-slot one."""
+    from sb3_dualsmc import DualSMC
+
+    run_dir = Path(run_dir)
+    if not with_buffer:
+        return DualSMC.load(run_dir / "model.zip", buffer_size=1, device="cpu")
+    model = DualSMC.load(run_dir / "model.zip", device="cpu")
+    model.load_replay_buffer(run_dir / "replay_buffer.pkl")
+    return model
 
 
 def _prepare(method: str, model: Any) -> Any:

@@ -32,12 +32,13 @@ import torch as th
 
 ROOT = Path(__file__).resolve().parents[1]
 STEPS = (0, 1, 3, 5, 10, 15, 25, 49)
-TARGET_RADIUS = 0.2  # Reacher-v5 samples the target uniformly in this disc
 GRID = 0.002
 
 
 def grid_targets() -> np.ndarray:
-    """Grid points (n, 2) inside Reacher's target disc."""
+    """Grid points (n, 2) inside Reacher's target disc (Reacher-v5 samples the target uniformly in it)."""
+    from dualsmc_envs.modified_reacher import TARGET_RADIUS
+
     axis = np.arange(-TARGET_RADIUS, TARGET_RADIUS + GRID / 2, GRID)
     xs, ys = np.meshgrid(axis, axis, indexing="ij")
     points = np.stack([xs.ravel(), ys.ravel()], -1)
@@ -96,12 +97,10 @@ def main() -> None:
     import dualsmc_envs  # noqa: F401  (registers the domain)
     import gymnasium as gym
     from dualsmc_envs.modified_reacher import ModifiedReacherEnv
-    from reacher_comparison import TrueLikelihood  # benchmarks/ (the script's folder is on sys.path)
+    from reacher_comparison import TrueLikelihood, load_run  # benchmarks/ (the script's folder is on sys.path)
     from reacher_filter_probe import expert_action
 
-    from sb3_dualsmc import DualSMC
-
-    model = DualSMC.load(Path(args.run_dir) / "model.zip", buffer_size=1, device="cpu")
+    model = load_run(args.run_dir)
     model.record_plans = True
     env = gym.make("ModifiedReacher-v0")
     sigma = float(env.unwrapped.obs_noise_std)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import torch as th
-from reacher_comparison import target_belief_over_time  # benchmarks/ (the script's folder is on sys.path)
+from reacher_comparison import load_run, target_belief_over_time  # benchmarks/ (the script's folder is on sys.path)
 
 ROOT = Path(__file__).resolve().parents[1]
 STEPS = (0, 1, 3, 5, 10, 15, 25, 49)
@@ -37,11 +37,8 @@ def main() -> None:
     th.manual_seed(0)
     import dualsmc_envs  # noqa: F401  (registers the domain)
 
-    from sb3_dualsmc import DualSMC
-
     run_dir = Path(args.run_dir)
-    model = DualSMC.load(run_dir / "model.zip", device="cpu")
-    model.load_replay_buffer(run_dir / "replay_buffer.pkl")
+    model = load_run(run_dir, with_buffer=True)
     buffer = model.replay_buffer
     if buffer.full:
         raise SystemExit("the buffer has wrapped; this probe reads the newest transitions as those before pos only")

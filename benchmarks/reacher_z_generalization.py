@@ -117,12 +117,10 @@ def main() -> None:
     th.set_num_threads(1)
     th.manual_seed(0)
     import dualsmc_envs  # noqa: F401  (registers the domain)
-
-    from sb3_dualsmc import DualSMC
+    from reacher_comparison import load_run  # benchmarks/ (the script's folder is on sys.path)
 
     run_dir = Path(args.run_dir)
-    model = DualSMC.load(run_dir / "model.zip", device="cpu")
-    model.load_replay_buffer(run_dir / "replay_buffer.pkl")
+    model = load_run(run_dir, with_buffer=True)
     buffer = model.replay_buffer
     if args.uniform_negatives is not None:
         model.discriminator_uniform_negatives = args.uniform_negatives

@@ -41,10 +41,9 @@ def main() -> None:
     th.set_num_threads(1)
     import dualsmc_envs  # noqa: F401  (registers the domain)
     import gymnasium as gym
+    from reacher_comparison import load_run  # benchmarks/ (the script's folder is on sys.path)
 
-    from sb3_dualsmc import DualSMC
-
-    model = DualSMC.load(Path(args.run_dir) / "model.zip", buffer_size=1, device="cpu")
+    model = load_run(args.run_dir)
     model.record_plans = True  # keeps each predict's belief summary (with the LSTM state before o_t)
     pf = model.particle_filter
     angles = np.linspace(0, 2 * np.pi, DIRECTIONS, endpoint=False)
