@@ -1,0 +1,131 @@
+"""
+The compute floor of acting and of a gradient update at the paper's floor-positioning sizes (K = 100, N = 30, M = 3,
+H = 10, batch 64), one env.
+
+    python benchmarks/planner_floor.py [--threads 1] [--repeats 200] [--label NAME]
+        [--out benchmarks/results/planner_floor.json]
+
+Issue 3 asks for acting ≤ 4 ms per step and ``learn`` ≥ 40 env steps/s. This script asks what the arithmetic alone
+costs on this CPU, independently of how well the rest of the code is written. For one plan, one acting step
+(``predict``: filter update + plan) and one gradient update it measures:
+
+1. the floating-point operations (``torch.utils.flop_counter.FlopCounterMode``);
+2. with the core's peak matmul throughput (a 1024³ product, float32 and bfloat16), the time at peak;
+3. every matrix product it issues (``linear``, ``addmm``, ``baddbmm``, ``mm``, ``bmm``, backward passes included;
+   recorded with a ``TorchDispatchMode``: op, shapes, dtype), replayed back to back as isolated calls on fresh tensors
+   of the same shapes, in float32, in bfloat16 and in the dtype each ran in: the time of the products alone, with no
+   other op, no Python and no autograd between them;
+4. the time of the thing itself, in the same process.
+
+(2) is the floor at peak; (3) is the floor of these matrix products as the BLAS executes them at these shapes.
+"""
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import torch as th
+from _results import machine, paper_sizes_model, timed, write_labelled  # benchmarks/_results.py (on sys.path)
+from torch.utils._python_dispatch import TorchDispatchMode
+from torch.utils.flop_counter import FlopCounterMode
+
+MATMULS = {"aten.mm.default", "aten.addmm.default", "aten.bmm.default", "aten.baddbmm.default", "aten.linear.default"}
+
+
+class RecordMatmuls(TorchDispatchMode):
+    """Records (op name, argument shapes, dtype) of every matrix product dispatched inside the mode."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.calls: list[tuple[str, list[tuple[int, ...]], th.dtype]] = []
+
+    def __torch_dispatch__(self, func: Any, types: Any, args: tuple = (), kwargs: dict | None = None) -> Any:
+        if str(func) in MATMULS:
+            tensors = [a for a in args if isinstance(a, th.Tensor)]
+            self.calls.append((str(func), [tuple(t.shape) for t in tensors], tensors[1].dtype))
+        return func(*args, **(kwargs or {}))
+
+
+def replay(calls: list[tuple[str, list[tuple[int, ...]], th.dtype]], dtype: th.dtype | None, repeats: int) -> float:
+    """Median milliseconds of the recorded matrix products issued back to back on fresh tensors of ``dtype`` (None:
+    each in the dtype it ran in)."""
+    ops = {
+        "aten.mm.default": th.mm,
+        "aten.addmm.default": th.addmm,
+        "aten.bmm.default": th.bmm,
+        "aten.baddbmm.default": th.baddbmm,
+        "aten.linear.default": th.nn.functional.linear,
+    }
+    prepared = [(ops[name], [th.randn(shape, dtype=dtype or ran) for shape in shapes]) for name, shapes, ran in calls]
+
+    def run() -> None:
+        for fn, args in prepared:
+            fn(*args)
+
+    return timed(run, repeats, warmup=5)
+
+
+def peak_gflops(dtype: th.dtype, size: int = 1024) -> float:
+    a, b = th.randn(size, size, dtype=dtype), th.randn(size, size, dtype=dtype)
+    ms = timed(lambda: th.mm(a, b), 20, warmup=3)
+    return 2 * size**3 / (ms * 1e-3) / 1e9
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=200)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--label", default="current")
+    parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "planner_floor.json"))
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+    from sb3_dualsmc.common.allocator import retain_freed_memory
+
+    retain_freed_memory()  # as learn() does: freed memory is reused, not faulted in again
+    model = paper_sizes_model(1, args.seed, {"discriminator_negatives": 16})
+    obs = model.get_env().reset()
+    state = model.predict(obs)[1]
+    summary = model._summary
+
+    def plan() -> None:
+        with th.inference_mode():
+            model._plan(summary, False)
+
+    def act() -> None:
+        nonlocal state
+        _, state = model.predict(obs, state=state)
+
+    def train() -> None:
+        model.train(1, 64)
+
+    results: dict[str, Any] = {
+        "peak_gflops_fp32": peak_gflops(th.float32),
+        "peak_gflops_bf16": peak_gflops(th.bfloat16),
+    }
+    for name, fn in (("plan", plan), ("acting", act), ("update", train)):
+        with FlopCounterMode(display=False) as counter:
+            fn()
+        with RecordMatmuls() as recorder:
+            fn()
+        calls = recorder.calls
+        flops = counter.get_total_flops()
+        results[f"{name}_gflop"] = flops / 1e9
+        results[f"{name}_matmul_calls"] = len(calls)
+        results[f"{name}_matmul_shapes"] = sorted({f"{op.split('.')[1]} {shapes} {dtype}" for op, shapes, dtype in calls})
+        results[f"{name}_floor_at_fp32_peak_ms"] = flops / (results["peak_gflops_fp32"] * 1e9) * 1e3
+        results[f"{name}_floor_at_bf16_peak_ms"] = flops / (results["peak_gflops_bf16"] * 1e9) * 1e3
+        results[f"{name}_matmuls_replayed_as_run_ms"] = replay(calls, None, args.repeats)
+        results[f"{name}_matmuls_replayed_fp32_ms"] = replay(calls, th.float32, args.repeats)
+        results[f"{name}_matmuls_replayed_bf16_ms"] = replay(calls, th.bfloat16, args.repeats)
+        results[f"{name}_ms"] = timed(fn, args.repeats if name != "update" else args.repeats // 4)
+    results["machine"] = machine()
+    results["threads"] = th.get_num_threads()
+    results["seed"] = args.seed
+    results["date"] = time.strftime("%Y-%m-%d %H:%M")
+    write_labelled(results, args.label, args.out)
+
+
+if __name__ == "__main__":
+    main()
