@@ -1,8 +1,8 @@
 """
 Speed of DualSMC at the paper's floor-positioning sizes (K = 100, N = 30, M = 3, H = 10, batch 64).
 
-    python benchmarks/speed.py [--label NAME] [--learn-steps 600] [--long-steps 0] [--n-envs 1] [--threads 0]
-        [--kwargs JSON] [--out benchmarks/results/speed.json]
+    python benchmarks/speed.py [--label NAME] [--learn-steps 600] [--learn-warmup 50] [--long-steps 0] [--n-envs 1]
+        [--threads 0] [--kwargs JSON] [--out benchmarks/results/speed.json]
 
 Measures one acting step (``predict``: filter update + planner + resampling + transition), the planner alone, one
 gradient update of all networks, env steps per second of ``learn`` (one update per step), and the peak resident
@@ -10,7 +10,10 @@ memory. ``--long-steps N`` also runs ``learn`` for N steps and records the resid
 stay flat). ``--n-envs E`` acts for E environments in one batched ``predict`` (the planner's (E, N, M) batch) and
 learns with one gradient update per environment step (``gradient_steps=-1``), so the update-to-data ratio is the
 paper's; acting is then also reported per environment step. Results are printed and merged into the JSON file
-under ``--label`` (the first working version's figures are kept there under "baseline").
+under ``--label`` (the first working version's figures are kept there under "baseline"). ``learn`` is timed after
+``--learn-warmup`` untimed steps (since session 15; before, from its first step), so that one-time costs such as
+``compile_planner``'s compilation, which recompiles once when ``learn`` changes the intra-op thread count, are not
+counted in the steady rate.
 """
 
 import argparse
@@ -40,6 +43,9 @@ def main() -> None:
     parser.add_argument("--label", default="current")
     parser.add_argument("--learn-steps", type=int, default=600)
     parser.add_argument("--long-steps", type=int, default=0)
+    parser.add_argument(
+        "--learn-warmup", type=int, default=50, help="learn steps run before the timed ones (a compile_planner compiles there)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "speed.json"))
@@ -68,9 +74,12 @@ def main() -> None:
     }
     results["acting_ms_per_env_step"] = results["acting_ms"] / args.n_envs
     model.learning_starts = 0
+    if args.learn_warmup:
+        model.learn(args.learn_warmup, reset_num_timesteps=False)
     start = time.perf_counter()
     model.learn(args.learn_steps, reset_num_timesteps=False)
     results["learn_steps_per_s"] = args.learn_steps / (time.perf_counter() - start)
+    results["learn_warmup_steps"] = args.learn_warmup
     if args.long_steps:
         trace = []
         chunk = max(args.long_steps // 10, 1)

@@ -211,6 +211,13 @@ class DualSMC(OffPolicyAlgorithm):
         ``learn`` 19.0 → 25.9 env steps/s, with 8 envs within noise: docs/results.md, "Speed"). It is a setting of
         the whole process, kept after ``learn`` returns; the process's resident memory then stays at its high-water
         mark. ``"auto"``: on with a CPU device where the C library is glibc (Linux); elsewhere it does nothing.
+    :param compile_planner: run the planner (Algorithm 2) through ``torch.compile`` when it draws from the global RNG
+        (while ``learn`` acts, and ``predict(..., deterministic=False)``), so that its ~800 small ops per plan run as
+        fused kernels (one env at the paper's floor sizes, two threads: 9.3 → 4.7 ms per plan, ``learn`` 27 → 31 env
+        steps/s; docs/results.md, "Speed"). Random ops keep eager PyTorch's kernels (inductor's ``fallback_random``),
+        so the draws, and the actions up to float rounding, are the eager planner's. The first plan of each batch
+        shape and intra-op thread count compiles (seconds to a minute); a plan with a private generator
+        (``deterministic=True``) or recorded trajectories (``record_plans``) runs eagerly. Needs a C++ compiler on CPU.
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
     :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π (eq. 3).
@@ -289,6 +296,7 @@ class DualSMC(OffPolicyAlgorithm):
         parallel_update: bool | str = "auto",
         async_update: bool = False,
         tune_allocator: bool | str = "auto",
+        compile_planner: bool = False,
         full_observation: bool = False,
         planner_entropy_coef: str | float = "auto",
         ent_coef: str | float = "auto",
@@ -355,6 +363,7 @@ class DualSMC(OffPolicyAlgorithm):
         self.parallel_update = parallel_update
         self.async_update = async_update
         self.tune_allocator = tune_allocator
+        self.compile_planner = compile_planner
         self._update_pool: ThreadPoolExecutor | None = None
         self._pending_update: _PendingUpdate | None = None
         self._thread_budget: int | None = None  # the caller's torch threads, while learn() runs
@@ -382,6 +391,8 @@ class DualSMC(OffPolicyAlgorithm):
         # bfloat16 copies of π, T and Q for the planner's large batches (see _planner_networks)
         self._planner_copies: tuple[nn.Module, ...] | None = None
         self._planner_copies_version: tuple[int, int] | None = None
+        # SMCPlanner.plan through torch.compile, and the planner it was made for (see compile_planner)
+        self._compiled_plan: tuple[SMCPlanner, Callable[..., PlanResult]] | None = None
         self._parameters_version = 0
         self._exploration_rng = np.random.default_rng(seed)
         if self.env is not None:
@@ -464,6 +475,8 @@ class DualSMC(OffPolicyAlgorithm):
             raise ValueError(f"async_update must be True or False, got {self.async_update!r}")
         if self.tune_allocator not in (True, False, "auto"):
             raise ValueError(f"tune_allocator must be True, False or 'auto', got {self.tune_allocator!r}")
+        if not isinstance(self.compile_planner, bool | np.bool_):
+            raise ValueError(f"compile_planner must be True or False, got {self.compile_planner!r}")
         if not 0.0 <= float(self.exploration_episodes) <= 1.0:
             raise ValueError(f"exploration_episodes is a probability in [0, 1], got {self.exploration_episodes!r}")
         if not 0.0 <= float(self.proposer_fraction) <= 1.0:
@@ -608,6 +621,7 @@ class DualSMC(OffPolicyAlgorithm):
         "parallel_update",
         "async_update",
         "tune_allocator",
+        "compile_planner",
     )
 
     def set_hyperparameters(self, **changes: Any) -> None:
@@ -708,8 +722,19 @@ class DualSMC(OffPolicyAlgorithm):
         rows = n_envs * self.n_trajectories * top_m * (top_m if self.planner_type == "pi_smcp" else 1)
         use_bf16 = self._autocast_dtype is not None and rows >= PLANNER_MIXED_PRECISION_MIN_ROWS
         actor, transition, critic = self._planner_networks(use_bf16)
-        with th.autocast(self.device.type, dtype=self._autocast_dtype or th.float32, enabled=use_bf16):
+        # no gradient ever flows through a plan (predict and learn call it in inference mode already)
+        with th.no_grad(), th.autocast(self.device.type, dtype=self._autocast_dtype or th.float32, enabled=use_bf16):
             return self._plan_batch(summary, deterministic, generator, record, actor, transition, critic)
+
+    def _plan_function(self, generator: th.Generator | None, record: bool) -> Callable[..., PlanResult]:
+        """The planner's ``plan``, compiled (``compile_planner``) where it draws from the global RNG and records nothing."""
+        if not self.compile_planner or generator is not None or record:
+            return self.planner.plan
+        if self._compiled_plan is None or self._compiled_plan[0] is not self.planner:
+            # fallback_random: random ops run eager PyTorch's kernels on the global RNG, so the draws are eager's
+            compiled = th.compile(self.planner.plan, dynamic=False, options={"fallback_random": True})
+            self._compiled_plan = (self.planner, compiled)
+        return self._compiled_plan[1]
 
     def _plan_batch(
         self,
@@ -733,12 +758,12 @@ class DualSMC(OffPolicyAlgorithm):
         if self.planner_type != "pi_smcp":
             mean, top_states = self._belief_input(summary.mean, summary.top_states)
             top_weights = summary.top_weights if self.planner_type == "dualsmc" else th.ones_like(summary.top_weights)
-            return self.planner.plan(mean, top_states, top_weights, **kwargs)
+            return self._plan_function(generator, record)(mean, top_states, top_weights, **kwargs)
         # PI-SMCP (Appendix A): each of the M particles is the root of N trajectories planned as if it were the state
         n_envs, top_m, dim = summary.top_states.shape
         roots = summary.top_states.reshape(n_envs * top_m, 1, dim)
         kwargs["deterministic"] = True  # the draw happens below, over all M·N trajectories
-        result = self.planner.plan(
+        result = self._plan_function(generator, record)(
             roots[:, 0], roots.expand(-1, top_m, -1), th.ones(n_envs * top_m, top_m, device=self.device), **kwargs
         )
         n = self.planner.n_trajectories
@@ -1247,7 +1272,7 @@ class DualSMC(OffPolicyAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "_planner_copies"]
         acting += ["_planner_copies_version", "last_plan", "last_summary", "last_belief_mean", "_update_pool"]
-        acting += ["_thread_budget", "_pending_update"]
+        acting += ["_thread_budget", "_pending_update", "_compiled_plan"]
         return [*super()._excluded_save_params(), *acting]
 
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
