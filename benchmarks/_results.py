@@ -66,6 +66,15 @@ def machine(library: str = "torch") -> str:
     return f"{cpu_model()}{' (AMX)' if cpu_has_amx_bf16() else ''}, {os.cpu_count()} cores, {library} {version}"
 
 
+def run_stamp(seed: int) -> dict[str, Any]:
+    """What a speed figure was measured on: the machine, torch's intra-op threads, the seed, the date and time."""
+    import time
+
+    import torch as th
+
+    return {"machine": machine(), "threads": th.get_num_threads(), "seed": seed, "date": time.strftime("%Y-%m-%d %H:%M")}
+
+
 def write_labelled(results: dict[str, Any], label: str, out: str | Path, width: int = 20) -> None:
     """
     Print ``results`` one ``key: value`` per line and store them as ``data[label]`` in the JSON file ``out`` (other

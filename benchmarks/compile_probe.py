@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import torch as th
-from _results import machine, paper_sizes_model, timed, write_labelled
+from _results import paper_sizes_model, run_stamp, timed, write_labelled
 
 
 def main() -> None:
@@ -27,9 +27,6 @@ def main() -> None:
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "compile_probe.json"))
     args = parser.parse_args()
     th.set_num_threads(args.threads)
-    from sb3_dualsmc.common.allocator import retain_freed_memory
-
-    retain_freed_memory()
     model = paper_sizes_model(1, args.seed, {"discriminator_negatives": 16})
     model.predict(model.get_env().reset())
     summary = model._summary
@@ -56,10 +53,7 @@ def main() -> None:
         results[f"{name}_compile_s"] = time.perf_counter() - start
         results[f"{name}_compiled_ms"] = timed(fn, args.repeats if name == "plan" else 50, 5)
         setattr(target, attribute, eager)
-    results["machine"] = machine()
-    results["threads"] = th.get_num_threads()
-    results["seed"] = args.seed
-    results["date"] = time.strftime("%Y-%m-%d %H:%M")
+    results.update(run_stamp(args.seed))
     write_labelled(results, args.label, args.out)
 
 

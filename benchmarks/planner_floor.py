@@ -21,16 +21,22 @@ costs on this CPU, independently of how well the rest of the code is written. Fo
 """
 
 import argparse
-import time
 from pathlib import Path
 from typing import Any
 
 import torch as th
-from _results import machine, paper_sizes_model, timed, write_labelled  # benchmarks/_results.py (on sys.path)
+from _results import paper_sizes_model, run_stamp, timed, write_labelled  # benchmarks/_results.py (on sys.path)
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import FlopCounterMode
 
-MATMULS = {"aten.mm.default", "aten.addmm.default", "aten.bmm.default", "aten.baddbmm.default", "aten.linear.default"}
+#: The matrix products recorded, by their aten name, and the function that replays each
+MATMULS = {
+    "aten.mm.default": th.mm,
+    "aten.addmm.default": th.addmm,
+    "aten.bmm.default": th.bmm,
+    "aten.baddbmm.default": th.baddbmm,
+    "aten.linear.default": th.nn.functional.linear,
+}
 
 
 class RecordMatmuls(TorchDispatchMode):
@@ -50,14 +56,7 @@ class RecordMatmuls(TorchDispatchMode):
 def replay(calls: list[tuple[str, list[tuple[int, ...]], th.dtype]], dtype: th.dtype | None, repeats: int) -> float:
     """Median milliseconds of the recorded matrix products issued back to back on fresh tensors of ``dtype`` (None:
     each in the dtype it ran in)."""
-    ops = {
-        "aten.mm.default": th.mm,
-        "aten.addmm.default": th.addmm,
-        "aten.bmm.default": th.bmm,
-        "aten.baddbmm.default": th.baddbmm,
-        "aten.linear.default": th.nn.functional.linear,
-    }
-    prepared = [(ops[name], [th.randn(shape, dtype=dtype or ran) for shape in shapes]) for name, shapes, ran in calls]
+    prepared = [(MATMULS[name], [th.randn(shape, dtype=dtype or ran) for shape in shapes]) for name, shapes, ran in calls]
 
     def run() -> None:
         for fn, args in prepared:
@@ -81,9 +80,6 @@ def main() -> None:
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "planner_floor.json"))
     args = parser.parse_args()
     th.set_num_threads(args.threads)
-    from sb3_dualsmc.common.allocator import retain_freed_memory
-
-    retain_freed_memory()  # as learn() does: freed memory is reused, not faulted in again
     model = paper_sizes_model(1, args.seed, {"discriminator_negatives": 16})
     obs = model.get_env().reset()
     state = model.predict(obs)[1]
@@ -120,10 +116,7 @@ def main() -> None:
         results[f"{name}_matmuls_replayed_fp32_ms"] = replay(calls, th.float32, args.repeats)
         results[f"{name}_matmuls_replayed_bf16_ms"] = replay(calls, th.bfloat16, args.repeats)
         results[f"{name}_ms"] = timed(fn, args.repeats if name != "update" else args.repeats // 4)
-    results["machine"] = machine()
-    results["threads"] = th.get_num_threads()
-    results["seed"] = args.seed
-    results["date"] = time.strftime("%Y-%m-%d %H:%M")
+    results.update(run_stamp(args.seed))
     write_labelled(results, args.label, args.out)
 
 

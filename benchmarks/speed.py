@@ -26,7 +26,7 @@ from pathlib import Path
 import torch as th
 
 # benchmarks/_results.py (the script's folder is on sys.path)
-from _results import machine, paper_sizes_model, timed, write_labelled
+from _results import paper_sizes_model, run_stamp, timed, write_labelled
 
 
 def rss_mb() -> float:
@@ -88,11 +88,8 @@ def main() -> None:
             trace.append(round(rss_mb(), 1))
         results["rss_mb_trace"] = trace
     results["peak_rss_mb"] = peak_rss_mb()
-    results["machine"] = machine()
-    results["threads"] = th.get_num_threads()
-    results["seed"] = args.seed
+    results.update(run_stamp(args.seed))
     results["kwargs"] = json.loads(args.kwargs)
-    results["date"] = time.strftime("%Y-%m-%d %H:%M")
     write_labelled(results, args.label, args.out)
 
 

@@ -29,8 +29,8 @@ def test_the_compiled_planner_draws_the_eager_planners_noise_and_learns_the_same
     agree to float rounding: the stored actions and every parameter. And the compiled planner did run."""
     eager, compiled = eager_and_compiled
     assert eager._compiled_plan is None
-    assert compiled._compiled_plan is not None and compiled._compiled_plan[0] is compiled.planner
-    assert hasattr(compiled._compiled_plan[1], "_torchdynamo_orig_callable")  # a torch.compile'd function
+    assert compiled._compiled_plan is not None
+    assert compiled._compiled_plan._torchdynamo_orig_callable == compiled.planner.plan  # compiled from this planner
     assert counters["stats"]["unique_graphs"] >= 1  # and dynamo captured graphs from it
     n = compiled.replay_buffer.size()
     np.testing.assert_allclose(compiled.replay_buffer.actions[:n], eager.replay_buffer.actions[:n], atol=1e-5)
@@ -59,7 +59,7 @@ def test_plans_with_a_private_generator_or_recorded_trajectories_run_eagerly(eag
     eager, compiled = eager_and_compiled
     assert compiled._plan_function(th.Generator(), record=False) == compiled.planner.plan
     assert compiled._plan_function(None, record=True) == compiled.planner.plan
-    assert compiled._plan_function(None, record=False) is compiled._compiled_plan[1]
+    assert compiled._plan_function(None, record=False) is compiled._compiled_plan
     obs = eager.get_env().reset()
     np.testing.assert_array_equal(compiled.predict(obs, deterministic=True)[0], eager.predict(obs, deterministic=True)[0])
 

@@ -391,8 +391,8 @@ class DualSMC(OffPolicyAlgorithm):
         # bfloat16 copies of π, T and Q for the planner's large batches (see _planner_networks)
         self._planner_copies: tuple[nn.Module, ...] | None = None
         self._planner_copies_version: tuple[int, int] | None = None
-        # SMCPlanner.plan through torch.compile, and the planner it was made for (see compile_planner)
-        self._compiled_plan: tuple[SMCPlanner, Callable[..., PlanResult]] | None = None
+        # self.planner.plan through torch.compile (see compile_planner); made on first use, dropped with the planner
+        self._compiled_plan: Callable[..., PlanResult] | None = None
         self._parameters_version = 0
         self._exploration_rng = np.random.default_rng(seed)
         if self.env is not None:
@@ -594,6 +594,7 @@ class DualSMC(OffPolicyAlgorithm):
                 observed_dims=self.observed_state_dims,
             )
         self.planner = SMCPlanner(self.n_trajectories, self.planning_horizon, self.planner_resample_every, self.resampling)
+        self._compiled_plan = None  # compiled for the planner just replaced
 
     #: Hyperparameters that :meth:`set_hyperparameters` may change on a trained model: the ones that neither shape a
     #: network nor a stored transition (the replay buffer holds K particles and the top-M per transition).
@@ -730,11 +731,10 @@ class DualSMC(OffPolicyAlgorithm):
         """The planner's ``plan``, compiled (``compile_planner``) where it draws from the global RNG and records nothing."""
         if not self.compile_planner or generator is not None or record:
             return self.planner.plan
-        if self._compiled_plan is None or self._compiled_plan[0] is not self.planner:
+        if self._compiled_plan is None:
             # fallback_random: random ops run eager PyTorch's kernels on the global RNG, so the draws are eager's
-            compiled = th.compile(self.planner.plan, dynamic=False, options={"fallback_random": True})
-            self._compiled_plan = (self.planner, compiled)
-        return self._compiled_plan[1]
+            self._compiled_plan = th.compile(self.planner.plan, dynamic=False, options={"fallback_random": True})
+        return self._compiled_plan
 
     def _plan_batch(
         self,
