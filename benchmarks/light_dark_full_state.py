@@ -6,10 +6,12 @@ training episodes end, per block of env steps: the RL half of the problem withou
     python benchmarks/light_dark_full_state.py --algo sac --gamma 0.95 --steps 60000 [--seed 0]
     python benchmarks/light_dark_full_state.py --algo dualsmc --gamma 0.95 --steps 60000   # full_observation=True
     python benchmarks/light_dark_full_state.py --algo dualsmc --kwargs '{"target_entropy": 0.0}' --out OUT.json
+    python benchmarks/light_dark_full_state.py --algo sac --gamma 0.99 --learning-starts 10000 --save runs/x.zip
 
-``sac``: SB3's SAC (128 x 128 networks, ``learning_starts`` 2,000, batch 128, lr 3e-4, otherwise SB3's defaults).
-``dualsmc``: DualSMC with ``full_observation=True`` and the zoo's column B planner and learner settings (N = 10,
-H = 10, batch 128, lr 3e-4, 2,000 random steps first), its networks' hidden sizes from column B.
+``sac``: SB3's SAC (128 x 128 networks, ``learning_starts`` from ``--learning-starts`` (2,000), batch 128, lr 3e-4,
+otherwise SB3's defaults). ``dualsmc``: DualSMC with ``full_observation=True`` and the zoo's column B planner and
+learner settings (N = 10, H = 10, batch 128, lr 3e-4, ``--learning-starts`` random steps first), its networks' hidden
+sizes from column B.
 Prints one line per ``--block`` env steps (episodes ended, at the goal, in a trap) and writes them as JSON
 (default ``benchmarks/results/light_dark_full_state_<algo>_gamma<γ>_seed<S>.json``).
 """
@@ -69,11 +71,13 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=60_000)
     parser.add_argument("--block", type=int, default=5_000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--learning-starts", type=int, default=2000, help="env steps of random actions first")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument(
         "--kwargs", default="{}", help="DualSMC arguments overriding the ones above, as JSON (zoo keys: noise_type, ...)"
     )
     parser.add_argument("--out", default=None)
+    parser.add_argument("--save", default=None, help="save the trained model there (a .zip path), for inspection")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
@@ -88,7 +92,7 @@ def main() -> None:
         "gamma": args.gamma,
         "learning_rate": 3e-4,
         "batch_size": 128,
-        "learning_starts": 2000,
+        "learning_starts": args.learning_starts,
         "seed": args.seed,
         "verbose": 0,
     }
@@ -106,9 +110,12 @@ def main() -> None:
     start = time.perf_counter()
     model.learn(args.steps, callback=outcomes)
     seconds = time.perf_counter() - start
+    if args.save:
+        model.save(args.save)
     record = {
         "algo": args.algo,
         "gamma": args.gamma,
+        "learning_starts": args.learning_starts,
         "kwargs": json.loads(args.kwargs),
         "seed": args.seed,
         "env_steps": args.steps,

@@ -6,6 +6,8 @@ with the fingertip known from the observed joints) along held-out episodes, agai
     MUJOCO_GL=egl python benchmarks/reacher_exact_posterior.py --run-dir runs/reacher_observed/dualsmc_seed0 \
         [--episodes 50] [--label NAME] [--expert | --expert-on-posterior] [--true-likelihood] [--proposer-fraction F] \
         [--resample-jitter H] [--exact-filter]
+    MUJOCO_GL=egl python benchmarks/reacher_exact_posterior.py --run-dir runs/reacher_smcp/smcp_full_seed0 \
+        --planner-target posterior-mean|posterior-sample|true
 
 The agent acts through ``predict`` (sampling) on its own belief; ``--expert`` instead replays the filter probe's
 expert (torques towards the true target, reacher_filter_probe.expert_action), with the agent's filter tracking it;
@@ -13,7 +15,12 @@ expert (torques towards the true target, reacher_filter_probe.expert_action), wi
 ``--true-likelihood`` swaps Z inside the agent's filter for the env's likelihood (the same K particles, proposer,
 resampling and T), ``--proposer-fraction`` and ``--resample-jitter`` change the share of proposals at each
 resampling and its regularisation: which part of the filter loses what the readings hold. ``--exact-filter`` has the
-agent plan on the exact posterior itself (what the agent's π, Q and planner make of a perfect filter). Per time step,
+agent plan on the exact posterior itself (what the agent's π, Q and planner make of a perfect filter).
+``--planner-target`` loads a planner trained on the true state (a ``smcp_full`` run) and gives it the true state with
+the target replaced by the exact posterior's mean through o_t (``posterior-mean``: a certainty-equivalent agent with a
+perfect filter and the fully observed agent's π, Q and planner), by one draw from the posterior (``posterior-sample``)
+or not replaced (``true``: the same planner on the same episodes, fully observed): the difference is what the
+full-observation planner loses from knowing the target only through the readings. Per time step,
 mean over episodes: the target error of the exact posterior's mean and its spread, the agent's belief mean's error,
 the exact posterior's log density at the agent's belief mean relative to its maximum (how implausible the agent's
 belief is given everything observed), and the fingertip's distance to the target. If the exact posterior is sharp
@@ -91,8 +98,18 @@ def main() -> None:
         help="the agent plans on the exact posterior: before each step its K particles are redrawn from the grid "
         "posterior through o_{t-1} and weighed by the env's likelihood of o_t (implies --true-likelihood)",
     )
+    parser.add_argument(
+        "--planner-target",
+        choices=["posterior-mean", "posterior-sample", "true"],
+        default=None,
+        help="act with a planner trained on the true state (--run-dir of a smcp_full run), given the true state with "
+        "the target replaced by the exact posterior's mean, a posterior draw, or the true target",
+    )
     parser.add_argument("--label", default="agent")
     args = parser.parse_args()
+    args.planner_on_posterior = args.planner_target is not None
+    if args.planner_on_posterior and (args.expert or args.expert_on_posterior or args.exact_filter or args.true_likelihood):
+        parser.error("--planner-target acts with the loaded planner; it excludes the expert and filter options")
     th.set_num_threads(1)
     import dualsmc_envs  # noqa: F401  (registers the domain)
     import gymnasium as gym
@@ -102,6 +119,8 @@ def main() -> None:
 
     model = load_run(args.run_dir)
     model.record_plans = True
+    if args.planner_on_posterior and not model.full_observation:
+        raise SystemExit(f"--planner-target needs a run trained with full_observation=True, {args.run_dir} is not")
     env = gym.make("ModifiedReacher-v0")
     sigma = float(env.unwrapped.obs_noise_std)
     if args.proposer_fraction is not None:
@@ -122,7 +141,8 @@ def main() -> None:
         for t in range(n_steps):
             if args.exact_filter:
                 state, first[:] = exact_belief(model, state, targets, log_post, rng), False
-            action, state = model.predict(obs, state=state, episode_start=first)  # the agent's filter tracks o_t
+            if not args.planner_on_posterior:
+                action, state = model.predict(obs, state=state, episode_start=first)  # the agent's filter tracks o_t
             first[:] = False
             tip = ModifiedReacherEnv.fingertip_position(info["state"])
             distance = np.linalg.norm(targets - tip, axis=-1)
@@ -130,13 +150,20 @@ def main() -> None:
             weights = np.exp(log_post - log_post.max())
             weights /= weights.sum()
             mean = weights @ targets
+            if args.planner_on_posterior:  # the fully observed planner, the target replaced by the posterior's
+                assumed = np.array(info["state"], dtype=np.float32, copy=True)
+                if args.planner_target == "posterior-mean":
+                    assumed[6:8] = mean
+                elif args.planner_target == "posterior-sample":
+                    assumed[6:8] = targets[rng.choice(len(targets), p=weights)]
+                action, state = model.predict(assumed, state=state, episode_start=np.array([t == 0]))
             if args.expert or args.expert_on_posterior:  # the expert's torques towards the true target or the mean
                 aim = np.array(info["state"], copy=True)
                 if args.expert_on_posterior:
                     aim[6:8] = mean
                 action = expert_action(aim, t, rng)
             true = info["state"][6:8]
-            belief = model.last_summary.mean[0, 6:8].numpy()
+            belief = assumed[6:8] if args.planner_on_posterior else model.last_summary.mean[0, 6:8].numpy()
             exact_error[episode, t] = np.linalg.norm(mean - true)
             exact_spread[episode, t] = np.sqrt(weights @ ((targets - mean) ** 2).sum(-1))
             agent_error[episode, t] = np.linalg.norm(belief - true)
@@ -158,9 +185,25 @@ def main() -> None:
     }
     result = {
         "run_dir": args.run_dir,
-        "actor": "expert on the exact posterior" if args.expert_on_posterior else "expert" if args.expert else "agent",
-        "agent_filter": "exact posterior" if args.exact_filter else "true likelihood" if args.true_likelihood else "Z",
-        "proposer_fraction": model.particle_filter.n_proposed / model.particle_filter.n_particles,  # 0 without P
+        "actor": (
+            f"full-observation planner, target: {args.planner_target}"
+            if args.planner_on_posterior
+            else "expert on the exact posterior"
+            if args.expert_on_posterior
+            else "expert"
+            if args.expert
+            else "agent"
+        ),
+        "agent_filter": (
+            ("none: the true state" if args.planner_target == "true" else "exact posterior")
+            if args.planner_on_posterior
+            else "exact posterior"
+            if args.exact_filter
+            else "true likelihood"
+            if args.true_likelihood
+            else "Z"
+        ),
+        "proposer_fraction": getattr(model.particle_filter, "n_proposed", 0) / model.particle_filter.n_particles,
         "resample_jitter": model.resample_jitter,
         "episodes": args.episodes,
         "obs_noise_std": sigma,
