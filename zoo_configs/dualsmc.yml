@@ -78,7 +78,12 @@ ModifiedReacher-v0:
 # trains for 2,000 episodes of at most 200 steps (n_timesteps = 400,000, an upper bound). Network sizes from the
 # paper's Table "Network details" (REFERENCE.md section 4): one image encoder (Conv 16-32, pool, Conv 64, dropout,
 # FC 64) shared by Z and P, a 2-layer LSTM of 64, 128-wide heads. The replay buffer stores images as uint8: 50,000
-# transitions hold 1.2 GB of images (o and o'), 100,000 would hold 2.5 GB.
+# transitions hold 1.2 GB of images (o and o'), 100,000 hold 2.5 GB.
+# Where the paper is silent, three choices that make the reward learnable (docs/results.md, light-dark "Session 16"):
+# gamma 0.99 (the +100 sixty steps away is worth 55, not 5 at 0.95), 20,000 random steps first (~10 goals) kept for
+# the whole run by a 100,000-transition buffer, and sin/cos features of the state for T, Q and pi (as the floor's
+# entry): with the state given, DualSMC then finds the goal in every seed tried, ahead of SAC; column B as the paper
+# (gamma 0.95, 2,000 random steps, no features) learned to stay on its platform.
 LightDark3D-v0:
   n_timesteps: !!float 4e5
   policy: "MultiInputPolicy"
@@ -91,11 +96,11 @@ LightDark3D-v0:
   n_trajectories: 10       # N
   planning_horizon: 10     # H
   planner_resample_every: 1
-  gamma: 0.95
+  gamma: 0.99
   tau: 0.005
-  buffer_size: 50000
-  learning_starts: 2000    # 10 episodes of random actions
+  buffer_size: 100000
+  learning_starts: 20000   # ~230 episodes of random actions
   train_freq: 1
   gradient_steps: 1
   discriminator_negatives: 16
-  policy_kwargs: "dict(net_arch=dict(observation_head=[128, 128, 128], proposer_head=[128, 128, 128], transition=[128, 128, 128], critic=[128, 128], actor=[128, 128]), image_feature_dim=64, lstm_hidden_size=64, lstm_layers=2, proposer_noise_dim=64)"
+  policy_kwargs: "dict(net_arch=dict(observation_head=[128, 128, 128], proposer_head=[128, 128, 128], transition=[128, 128, 128], critic=[128, 128], actor=[128, 128]), image_feature_dim=64, lstm_hidden_size=64, lstm_layers=2, proposer_noise_dim=64, state_fourier_frequencies=5, fourier_networks=('transition_model', 'critic', 'actor'))"
