@@ -54,6 +54,7 @@ def main() -> None:
     parser.add_argument("--run-dir", default=None, help="checkpoint folder: resumable training (model, buffer, wall-clock)")
     parser.add_argument("--chunk-seconds", type=float, default=600.0, help="training wall-clock between checkpoints")
     parser.add_argument("--max-steps", type=int, default=None, help="env-step cap (default: the config's n_timesteps)")
+    parser.add_argument("--kwargs", default="{}", help="hyperparameters overriding the zoo config, as JSON (e.g. gamma)")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
@@ -66,7 +67,7 @@ def main() -> None:
     from sb3_dualsmc import zoo
     from sb3_dualsmc.common.evaluation import FrameStackAgent, evaluate_pomdp
 
-    config = zoo.config_entry(args.algo, args.env, ROOT / "zoo_configs")
+    config = {**zoo.config_entry(args.algo, args.env, ROOT / "zoo_configs"), **json.loads(args.kwargs)}
     n_timesteps = int(config.pop("n_timesteps"))
     if args.max_steps is not None:
         n_timesteps = args.max_steps
