@@ -4,6 +4,7 @@ benchmarks' model at the paper's floor-positioning sizes."""
 import json
 import os
 import platform
+import time
 from pathlib import Path
 from typing import Any
 
@@ -68,8 +69,6 @@ def machine(library: str = "torch") -> str:
 
 def run_stamp(seed: int) -> dict[str, Any]:
     """What a speed figure was measured on: the machine, torch's intra-op threads, the seed, the date and time."""
-    import time
-
     import torch as th
 
     return {"machine": machine(), "threads": th.get_num_threads(), "seed": seed, "date": time.strftime("%Y-%m-%d %H:%M")}

@@ -107,8 +107,7 @@ def main() -> None:
     )
     parser.add_argument("--label", default="agent")
     args = parser.parse_args()
-    args.planner_on_posterior = args.planner_target is not None
-    if args.planner_on_posterior and (args.expert or args.expert_on_posterior or args.exact_filter or args.true_likelihood):
+    if args.planner_target and (args.expert or args.expert_on_posterior or args.exact_filter or args.true_likelihood):
         parser.error("--planner-target acts with the loaded planner; it excludes the expert and filter options")
     th.set_num_threads(1)
     import dualsmc_envs  # noqa: F401  (registers the domain)
@@ -119,7 +118,7 @@ def main() -> None:
 
     model = load_run(args.run_dir)
     model.record_plans = True
-    if args.planner_on_posterior and not model.full_observation:
+    if args.planner_target and not model.full_observation:
         raise SystemExit(f"--planner-target needs a run trained with full_observation=True, {args.run_dir} is not")
     env = gym.make("ModifiedReacher-v0")
     sigma = float(env.unwrapped.obs_noise_std)
@@ -141,7 +140,7 @@ def main() -> None:
         for t in range(n_steps):
             if args.exact_filter:
                 state, first[:] = exact_belief(model, state, targets, log_post, rng), False
-            if not args.planner_on_posterior:
+            if not args.planner_target:
                 action, state = model.predict(obs, state=state, episode_start=first)  # the agent's filter tracks o_t
             first[:] = False
             tip = ModifiedReacherEnv.fingertip_position(info["state"])
@@ -150,7 +149,7 @@ def main() -> None:
             weights = np.exp(log_post - log_post.max())
             weights /= weights.sum()
             mean = weights @ targets
-            if args.planner_on_posterior:  # the fully observed planner, the target replaced by the posterior's
+            if args.planner_target:  # the fully observed planner, the target replaced by the posterior's
                 assumed = np.array(info["state"], dtype=np.float32, copy=True)
                 if args.planner_target == "posterior-mean":
                     assumed[6:8] = mean
@@ -163,7 +162,7 @@ def main() -> None:
                     aim[6:8] = mean
                 action = expert_action(aim, t, rng)
             true = info["state"][6:8]
-            belief = assumed[6:8] if args.planner_on_posterior else model.last_summary.mean[0, 6:8].numpy()
+            belief = assumed[6:8] if args.planner_target else model.last_summary.mean[0, 6:8].numpy()
             exact_error[episode, t] = np.linalg.norm(mean - true)
             exact_spread[episode, t] = np.sqrt(weights @ ((targets - mean) ** 2).sum(-1))
             agent_error[episode, t] = np.linalg.norm(belief - true)
@@ -183,26 +182,16 @@ def main() -> None:
         "agent_belief_log_density_below_max": np.nanmedian(implausibility, 0).tolist(),
         "fingertip_target_distance_m": np.nanmean(tip_distance, 0).tolist(),
     }
+    if args.planner_target:
+        actor = f"full-observation planner, target: {args.planner_target}"
+        agent_filter = "none: the true state" if args.planner_target == "true" else "exact posterior"
+    else:
+        actor = "expert on the exact posterior" if args.expert_on_posterior else "expert" if args.expert else "agent"
+        agent_filter = "exact posterior" if args.exact_filter else "true likelihood" if args.true_likelihood else "Z"
     result = {
         "run_dir": args.run_dir,
-        "actor": (
-            f"full-observation planner, target: {args.planner_target}"
-            if args.planner_on_posterior
-            else "expert on the exact posterior"
-            if args.expert_on_posterior
-            else "expert"
-            if args.expert
-            else "agent"
-        ),
-        "agent_filter": (
-            ("none: the true state" if args.planner_target == "true" else "exact posterior")
-            if args.planner_on_posterior
-            else "exact posterior"
-            if args.exact_filter
-            else "true likelihood"
-            if args.true_likelihood
-            else "Z"
-        ),
+        "actor": actor,
+        "agent_filter": agent_filter,
         "proposer_fraction": getattr(model.particle_filter, "n_proposed", 0) / model.particle_filter.n_particles,
         "resample_jitter": model.resample_jitter,
         "episodes": args.episodes,
