@@ -39,6 +39,12 @@ def test_the_compiled_planner_draws_the_eager_planners_noise_and_learns_the_same
     assert compiled._n_updates == eager._n_updates == 60
 
 
+def test_the_whole_plan_is_one_graph_without_breaks(eager_and_compiled) -> None:
+    """No data-dependent Python branch inside the plan (the degenerate-weight fallback is a select, not an ``if``):
+    dynamo captures it whole, without splitting it at a host sync or printing a graph-break warning."""
+    assert not counters["graph_break"], dict(counters["graph_break"])
+
+
 def test_stochastic_predict_runs_compiled_and_matches_eager(eager_and_compiled) -> None:
     eager, compiled = eager_and_compiled
     obs = eager.get_env().reset()

@@ -31,10 +31,10 @@ def normalize_log_weights(log_weights: th.Tensor) -> tuple[th.Tensor, th.Tensor]
     degenerate = ~th.isfinite(peak.squeeze(-1))
     shifted = log_weights - th.where(th.isfinite(peak), peak, th.zeros_like(peak))
     normalized = shifted - th.logsumexp(shifted, dim=-1, keepdim=True)
-    if bool(degenerate.any()):
-        uniform = th.full_like(log_weights, -math.log(log_weights.shape[-1]))
-        normalized = th.where(degenerate.unsqueeze(-1), uniform, normalized)
-    return normalized, degenerate
+    # Applied to every row, not behind ``if degenerate.any()``: a data-dependent branch would break the compiled
+    # planner's graph in two (``compile_planner``), and the select costs less than the host sync it would need.
+    uniform = th.full_like(log_weights, -math.log(log_weights.shape[-1]))
+    return th.where(degenerate.unsqueeze(-1), uniform, normalized), degenerate
 
 
 def effective_sample_size(log_weights: th.Tensor) -> th.Tensor:
