@@ -35,9 +35,7 @@ def main() -> None:
 
     import gymnasium as gym
     import matplotlib
-
-    import dualsmc_envs  # noqa: F401  (registers LightDark3D-v0)
-    from dualsmc_envs import light_dark as ld
+    from dualsmc_envs import light_dark as ld  # importing the package registers LightDark3D-v0
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
