@@ -28,13 +28,12 @@ def normalize_log_weights(log_weights: th.Tensor) -> tuple[th.Tensor, th.Tensor]
     """
     log_weights = th.nan_to_num(log_weights, nan=-th.inf, posinf=th.finfo(log_weights.dtype).max, neginf=-th.inf)
     peak = log_weights.max(dim=-1, keepdim=True).values
-    degenerate = ~th.isfinite(peak.squeeze(-1))
-    shifted = log_weights - th.where(th.isfinite(peak), peak, th.zeros_like(peak))
+    finite = th.isfinite(peak)
+    shifted = log_weights - th.where(finite, peak, 0.0)
     normalized = shifted - th.logsumexp(shifted, dim=-1, keepdim=True)
-    # Applied to every row, not behind ``if degenerate.any()``: a data-dependent branch would break the compiled
-    # planner's graph in two (``compile_planner``), and the select costs less than the host sync it would need.
-    uniform = th.full_like(log_weights, -math.log(log_weights.shape[-1]))
-    return th.where(degenerate.unsqueeze(-1), uniform, normalized), degenerate
+    # A select on every row, not an ``if degenerate.any()``: that data-dependent branch split the compiled planner's
+    # graph (``compile_planner``) at a host sync.
+    return th.where(finite, normalized, -math.log(log_weights.shape[-1])), ~finite.squeeze(-1)
 
 
 def effective_sample_size(log_weights: th.Tensor) -> th.Tensor:
