@@ -13,6 +13,11 @@ With ``--run-dir DIR`` training is resumable: every ``--chunk-seconds`` of train
 replay buffer) and the wall-clock spent so far into DIR; the same command resumes there and counts the budget on.
 SAC sees the last ``frame_stack`` observations (VecFrameStack while training; the same stack, kept per episode, when
 evaluated through ``predict``'s state).
+After every chunk of ``--chunk-seconds`` of training (with or without a run folder) it appends a point to the learning
+curve: env steps, training wall-clock, and success, mean steps and false-target rate of ``--curve-episodes`` validation
+episodes acted stochastically (seeds from ``VALIDATION_SEED_OFFSET``, disjoint from the held-out test episodes; 0: no
+curve). The curve is kept in the run folder (a resumed run continues it), written to ``--out`` and plotted beside it
+(PNG). Evaluation time is not training time: the budget counts ``learn`` only.
 """
 
 import argparse
@@ -42,6 +47,27 @@ class WallClockBudget(BaseCallback):
         return time.perf_counter() - self.start < self.seconds
 
 
+def plot_curve(curve: list[dict], path: Path, title: str) -> None:
+    """Validation success against env steps and training wall-clock, and the successful episodes' mean steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [p["env_steps"] for p in curve]
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    axes[0].plot(steps, [100 * p["success_rate"] for p in curve], marker="o")
+    axes[0].set(xlabel="env steps", ylabel="validation success (%)", ylim=(0, 100))
+    axes[1].plot([p["train_seconds"] / 3600 for p in curve], [100 * p["success_rate"] for p in curve], marker="o")
+    axes[1].set(xlabel="training wall-clock (h)", ylabel="validation success (%)", ylim=(0, 100))
+    axes[2].plot(steps, [p["mean_steps"] for p in curve], marker="o")
+    axes[2].set(xlabel="env steps", ylabel="mean steps of successful episodes")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algo", choices=["sac", "ppo_lstm"], required=True)
@@ -55,6 +81,9 @@ def main() -> None:
     parser.add_argument("--chunk-seconds", type=float, default=600.0, help="training wall-clock between checkpoints")
     parser.add_argument("--max-steps", type=int, default=None, help="env-step cap (default: the config's n_timesteps)")
     parser.add_argument("--kwargs", default="{}", help="hyperparameters overriding the zoo config, as JSON (e.g. gamma)")
+    parser.add_argument(
+        "--curve-episodes", type=int, default=20, help="validation episodes per learning-curve point (0: no curve)"
+    )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
@@ -65,7 +94,7 @@ def main() -> None:
     from stable_baselines3.common.vec_env import VecFrameStack
 
     from sb3_dualsmc import zoo
-    from sb3_dualsmc.common.evaluation import FrameStackAgent, evaluate_pomdp
+    from sb3_dualsmc.common.evaluation import VALIDATION_SEED_OFFSET, FrameStackAgent, evaluate_pomdp
 
     config = {**zoo.config_entry(args.algo, args.env, ROOT / "zoo_configs"), **json.loads(args.kwargs)}
     n_timesteps = int(config.pop("n_timesteps"))
@@ -96,20 +125,39 @@ def main() -> None:
     else:
         model = algo_class(policy, env, seed=args.seed, verbose=0, **config)
         train_seconds = 0.0
+    curve: list[dict[str, Any]] = progress.get("curve", []) if progress else []
+    out = Path(args.out) if args.out else ROOT / "benchmarks" / "results" / f"baseline_floor_{args.algo}_seed{args.seed}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+
+    agent = FrameStackAgent(model, frame_stack) if frame_stack > 1 else model
+    chunked = run_dir is not None or args.curve_episodes > 0
     while train_seconds < args.budget_seconds and model.num_timesteps < n_timesteps:
-        seconds = min(args.chunk_seconds if run_dir else math.inf, args.budget_seconds - train_seconds)
+        seconds = min(args.chunk_seconds if chunked else math.inf, args.budget_seconds - train_seconds)
         start = time.perf_counter()
         model.learn(n_timesteps - model.num_timesteps, callback=WallClockBudget(seconds), reset_num_timesteps=False)
         train_seconds += time.perf_counter() - start
+        if args.curve_episodes > 0:
+            result = evaluate_pomdp(
+                agent, lambda: gym.make(args.env), n_episodes=args.curve_episodes, seed_offset=VALIDATION_SEED_OFFSET
+            )
+            point = {
+                "env_steps": int(model.num_timesteps),
+                "train_seconds": round(train_seconds, 1),
+                "success_rate": result.success_rate,
+                "mean_steps": result.mean_steps,
+                "false_target_rate": result.false_target_rate,
+            }
+            curve.append(point)
+            print(json.dumps(point), flush=True)
+            plot_curve(curve, out.with_suffix(".png"), f"{args.algo} on {args.env} (seed {args.seed})")
         if run_dir:
             model.save(run_dir / "model.zip")
             if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
                 model.save_replay_buffer(run_dir / "replay_buffer.pkl")
             state = {"train_seconds": round(train_seconds, 1), "env_steps": int(model.num_timesteps), "resumes": resumes}
-            progress_path.write_text(json.dumps(state))
+            progress_path.write_text(json.dumps({**state, "curve": curve}))
             print(json.dumps(state), flush=True)
 
-    agent = FrameStackAgent(model, frame_stack) if frame_stack > 1 else model
     record: dict[str, Any] = {
         "algo": args.algo,
         "env": args.env,
@@ -122,6 +170,9 @@ def main() -> None:
         "train_seconds": round(train_seconds, 1),
         "env_steps": int(model.num_timesteps),
         "threads": args.threads,
+        "curve_episodes": args.curve_episodes,
+        "curve_seed_offset": VALIDATION_SEED_OFFSET,
+        "curve": curve,
     }
     for deterministic in (False, True):
         result = evaluate_pomdp(agent, lambda: gym.make(args.env), n_episodes=args.eval_episodes, deterministic=deterministic)
@@ -130,8 +181,6 @@ def main() -> None:
         }
         print(f"{args.algo}: {result.summary()}")
     print(f"{args.algo}: {record['env_steps']} env steps in {train_seconds:.0f} s")
-    out = Path(args.out) if args.out else ROOT / "benchmarks" / "results" / f"baseline_floor_{args.algo}_seed{args.seed}.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(record, indent=1) + "\n")
     print(f"written to {out}")
 
