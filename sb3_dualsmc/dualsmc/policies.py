@@ -66,7 +66,9 @@ class DualSMCPolicy(BasePolicy):
     :param use_lstm_filter: also build the LSTM state estimator of the "LSTM filter" baseline
     :param n_critics: number of Q-networks
     :param state_fourier_frequencies: L, octaves of sin/cos features of the normalised state that Z's head, T, Q and π
-        read besides the state itself (0: the state only, as the paper; see :class:`StateNormalizer`)
+        read besides the state itself (0: the state only, as the paper; see :class:`StateNormalizer`). The default is
+        the paper's network; the floor and light-dark entries of ``zoo_configs/dualsmc.yml`` use 5 for T, Q and π
+        (on the paper's input the floor agent learned one floor at a time: README, "Choices where the paper is silent")
     :param fourier_networks: which of the state-reading networks get those features: any of ``"observation_model"``
         (Z's head), ``"transition_model"``, ``"critic"``, ``"actor"``; the others read the normalised state only
     :param static_state_dims: indices of the state components that stay constant within an episode: T keeps them
