@@ -15,6 +15,18 @@ RUN_LOCKED_EXIT = 75
 PAPER_FLOOR_SIZES = {"n_particles": 100, "n_trajectories": 30, "top_m": 3, "planning_horizon": 10, "batch_size": 64}
 
 
+#: Where the benchmark scripts write their results.
+RESULTS_DIR = Path(__file__).resolve().parent / "results"
+
+
+def load_result(path: str | Path) -> dict[str, Any]:
+    """A result JSON file: ``path`` as given, or, if no such file exists, under :data:`RESULTS_DIR`."""
+    p = Path(path)
+    if not p.exists():
+        p = RESULTS_DIR / p
+    return json.loads(p.read_text())
+
+
 def paper_sizes_model(n_envs: int, seed: int, kwargs: dict[str, Any], device: str = "cpu") -> Any:
     """
     DualSMC on FloorPositioning-v0 at :data:`PAPER_FLOOR_SIZES` with ``n_envs`` envs acted for in one batch and one

@@ -17,7 +17,8 @@ After every chunk of ``--chunk-seconds`` of training (with or without a run fold
 curve: env steps, training wall-clock, and success, mean steps and false-target rate of ``--curve-episodes`` validation
 episodes acted stochastically (seeds from ``VALIDATION_SEED_OFFSET``, disjoint from the held-out test episodes; 0: no
 curve). The curve is kept in the run folder (a resumed run continues it), written to ``--out`` and plotted beside it
-(PNG). Evaluation time is not training time: the budget counts ``learn`` only.
+(PNG). Evaluation time is not training time: the budget counts ``learn`` only. The curve's episodes draw from the
+global RNG, so a run with a curve is reproducible but not the same run as one with ``--curve-episodes 0``.
 """
 
 import argparse

@@ -23,17 +23,12 @@ import math
 from pathlib import Path
 
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-RESULTS = ROOT / "benchmarks" / "results"
+from _results import load_result  # benchmarks/_results.py (the script's folder is on sys.path)
 
 
 def load_curve(path: str) -> dict[int, float]:
     """env steps -> success rate of one run's curve."""
-    p = Path(path)
-    if not p.exists():
-        p = RESULTS / path
-    return {int(point["env_steps"]): float(point["success_rate"]) for point in json.loads(p.read_text())["curve"]}
+    return {int(point["env_steps"]): float(point["success_rate"]) for point in load_result(path)["curve"]}
 
 
 def permutation_p_value(a: list[float], b: list[float]) -> float:

@@ -19,17 +19,13 @@ import json
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
-RESULTS = ROOT / "benchmarks" / "results"
+from _results import RESULTS_DIR, load_result  # benchmarks/_results.py (the script's folder is on sys.path)
 
 
 def load_record(path: str) -> dict[str, Any]:
-    p = Path(path)
-    if not p.exists():
-        p = RESULTS / path
-    record = json.loads(p.read_text())
+    record = load_result(path)
     if not record.get("curve"):
-        raise ValueError(f"{p} has no learning curve ('curve' is missing or empty)")
+        raise ValueError(f"{path} has no learning curve ('curve' is missing or empty)")
     return record
 
 
@@ -43,7 +39,7 @@ def main() -> None:
     parser.add_argument("--runs", nargs="+", required=True, help="LABEL=PATH pairs, one per run")
     parser.add_argument("--threshold", type=float, default=0.8, help="validation success whose first crossing is reported")
     parser.add_argument("--title", default="")
-    parser.add_argument("--out", default=str(RESULTS / "curves_overlay.png"))
+    parser.add_argument("--out", default=str(RESULTS_DIR / "curves_overlay.png"))
     args = parser.parse_args()
 
     import matplotlib
