@@ -1,5 +1,5 @@
-"""Shared by the benchmark scripts: print a result table and merge it into a JSON file under a label; the speed
-benchmarks' model at the paper's floor-positioning sizes."""
+"""Shared by the benchmark scripts: print a result table and merge it into a JSON file under a label, load a result,
+plot a learning curve; the speed benchmarks' model at the paper's floor-positioning sizes."""
 
 import json
 import os
@@ -99,6 +99,40 @@ def write_labelled(results: dict[str, Any], label: str, out: str | Path, width: 
     data[label] = results
     out.write_text(json.dumps(data, indent=2) + "\n")
     print(f"written to {out} under {label!r}")
+
+
+def plot_curve(curve: list[dict[str, Any]], path: Path, title: str) -> None:
+    """
+    A learning curve (``floor_positioning.py``, ``baselines_floor.py``): curve success against env steps and training
+    wall-clock, and the successful episodes' mean steps, with the filter RMSE beside them where the points have one.
+    """
+    import math
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [p["env_steps"] for p in curve]
+    success = [100 * p["success_rate"] for p in curve]
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    axes[0].plot(steps, success, marker="o")
+    axes[0].set(xlabel="env steps", ylabel="validation success (%)", ylim=(0, 100))
+    axes[1].plot([p["train_seconds"] / 3600 for p in curve], success, marker="o")
+    axes[1].set(xlabel="training wall-clock (h)", ylabel="validation success (%)", ylim=(0, 100))
+    axes[2].plot(steps, [p["mean_steps"] for p in curve], marker="o", label="steps (successes)")
+    axes[2].set(xlabel="env steps", ylabel="mean steps of successful episodes")
+    rmse = [p.get("mean_rmse") for p in curve]
+    if any(v is not None and math.isfinite(v) for v in rmse):  # agents with a belief (DualSMC)
+        rmse_axis = axes[2].twinx()
+        rmse_axis.plot(steps, rmse, marker="x", color="tab:orange", label="filter RMSE")
+        rmse_axis.set(ylabel="filter RMSE (belief mean vs true state)", ylim=(0, None))
+        axes[2].legend(loc="upper left")
+        rmse_axis.legend(loc="upper right")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def plot_per_step(curves: dict[str, list[float]], ylabel: str, title: str, path: Path) -> None:

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import torch as th
+from _results import RESULTS_DIR, lock_run_dir, plot_curve  # benchmarks/_results.py (the script's folder is on sys.path)
 from stable_baselines3.common.callbacks import BaseCallback
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,27 +47,6 @@ class WallClockBudget(BaseCallback):
 
     def _on_step(self) -> bool:
         return time.perf_counter() - self.start < self.seconds
-
-
-def plot_curve(curve: list[dict], path: Path, title: str) -> None:
-    """Validation success against env steps and training wall-clock, and the successful episodes' mean steps."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    steps = [p["env_steps"] for p in curve]
-    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
-    axes[0].plot(steps, [100 * p["success_rate"] for p in curve], marker="o")
-    axes[0].set(xlabel="env steps", ylabel="validation success (%)", ylim=(0, 100))
-    axes[1].plot([p["train_seconds"] / 3600 for p in curve], [100 * p["success_rate"] for p in curve], marker="o")
-    axes[1].set(xlabel="training wall-clock (h)", ylabel="validation success (%)", ylim=(0, 100))
-    axes[2].plot(steps, [p["mean_steps"] for p in curve], marker="o")
-    axes[2].set(xlabel="env steps", ylabel="mean steps of successful episodes")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def main() -> None:
@@ -106,8 +86,6 @@ def main() -> None:
     frame_stack = int(config.pop("frame_stack", 1))
     run_dir = Path(args.run_dir) if args.run_dir else None
     if run_dir:
-        from _results import lock_run_dir  # benchmarks/_results.py (the script's folder is on sys.path)
-
         lock_run_dir(run_dir)  # makes it; held until the process exits
     progress_path = run_dir / "progress.json" if run_dir else None
     progress = json.loads(progress_path.read_text()) if progress_path and progress_path.exists() else None
@@ -127,7 +105,7 @@ def main() -> None:
         model = algo_class(policy, env, seed=args.seed, verbose=0, **config)
         train_seconds = 0.0
     curve: list[dict[str, Any]] = progress.get("curve", []) if progress else []
-    out = Path(args.out) if args.out else ROOT / "benchmarks" / "results" / f"baseline_floor_{args.algo}_seed{args.seed}.json"
+    out = Path(args.out) if args.out else RESULTS_DIR / f"baseline_floor_{args.algo}_seed{args.seed}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
 
     agent = FrameStackAgent(model, frame_stack) if frame_stack > 1 else model

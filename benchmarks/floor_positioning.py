@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 import torch as th
-from _results import lock_run_dir, machine  # benchmarks/_results.py (the script's folder is on sys.path)
+from _results import lock_run_dir, machine, plot_curve  # benchmarks/_results.py (the script's folder is on sys.path)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -57,32 +57,6 @@ def model_resumes(run_dir: Path) -> int:
     n = int(counter.read_text()) + 1 if counter.exists() else 1
     counter.write_text(str(n))
     return n
-
-
-def plot_curve(curve: list[dict], path: Path, env_id: str = "FloorPositioning-v0") -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    steps = [p["env_steps"] for p in curve]
-    hours = [p["train_seconds"] / 3600 for p in curve]
-    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
-    axes[0].plot(steps, [100 * p["success_rate"] for p in curve], marker="o")
-    axes[0].set(xlabel="env steps", ylabel="held-out success (%)", ylim=(0, 100))
-    axes[1].plot(hours, [100 * p["success_rate"] for p in curve], marker="o")
-    axes[1].set(xlabel="training wall-clock (h)", ylabel="held-out success (%)", ylim=(0, 100))
-    axes[2].plot(steps, [p["mean_steps"] for p in curve], marker="o", label="steps (successes)")
-    axes[2].set(xlabel="env steps", ylabel="mean steps of successful episodes")
-    rmse_axis = axes[2].twinx()
-    rmse_axis.plot(steps, [p["mean_rmse"] for p in curve], marker="x", color="tab:orange", label="filter RMSE")
-    rmse_axis.set(ylabel="filter RMSE (belief mean vs true state)", ylim=(0, None))
-    axes[2].legend(loc="upper left")
-    rmse_axis.legend(loc="upper right")
-    fig.suptitle(f"DualSMC on {env_id}")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def main() -> None:
@@ -210,7 +184,7 @@ def main() -> None:
         model.save_replay_buffer(buffer_path)
         curve_path.write_text(json.dumps(record, indent=1))
         out.write_text(json.dumps(record, indent=1))
-        plot_curve(record["curve"], out.with_suffix(".png"), args.env)
+        plot_curve(record["curve"], out.with_suffix(".png"), f"DualSMC on {args.env}")
         plot_episode(model, args.env, out.with_name(f"{out.stem}_episode.png"), make_env)
         print(json.dumps(point), flush=True)
 

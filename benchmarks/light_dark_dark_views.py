@@ -22,7 +22,7 @@ import os
 from pathlib import Path
 
 import numpy as np
-from _results import machine  # benchmarks/_results.py (the script's folder is on sys.path)
+from _results import RESULTS_DIR, machine  # benchmarks/_results.py (the script's folder is on sys.path)
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -30,7 +30,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--headings", type=float, nargs="+", default=[45.0, 90.0, 135.0], help="degrees, 90 = north")
-    parser.add_argument("--out-dir", default=str(Path(__file__).parent / "results"))
+    parser.add_argument("--out-dir", default=str(RESULTS_DIR))
     args = parser.parse_args()
 
     import gymnasium as gym

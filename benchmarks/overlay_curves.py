@@ -53,14 +53,14 @@ def main() -> None:
         if not sep:
             raise SystemExit(f"--runs takes LABEL=PATH pairs, got {item!r}")
         runs.append((label, load_record(path)))
-    groups = list(dict.fromkeys(label.split(" (")[0] for label, _ in runs))
-    colours = {group: f"C{i}" for i, group in enumerate(groups)}
+    groups = {label: label.split(" (")[0] for label, _ in runs}  # "DualSMC (2)" -> "DualSMC"
+    colours = {group: f"C{i}" for i, group in enumerate(dict.fromkeys(groups.values()))}
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
     table = []
     for label, record in runs:
         curve = record["curve"]
-        colour = colours[label.split(" (")[0]]
+        colour = colours[groups[label]]
         success = [100 * p["success_rate"] for p in curve]
         axes[0].plot([p["train_seconds"] / 60 for p in curve], success, marker="o", ms=3, color=colour, label=label)
         axes[1].plot([p["env_steps"] for p in curve], success, marker="o", ms=3, color=colour, label=label)
