@@ -52,6 +52,8 @@ def test_one_step_samples_are_the_stored_transition_with_discount_gamma() -> Non
     np.testing.assert_allclose(data.discounts.squeeze(-1), [0.5, 0.5, 0.5])
     np.testing.assert_allclose(data.next_states[:, 0], [1, 2, 3])
     np.testing.assert_allclose(data.dones.squeeze(-1), [0, 0, 1])
+    np.testing.assert_allclose(data.step_rewards, data.rewards)
+    np.testing.assert_allclose(data.step_next_states, data.next_states)
 
 
 def test_n_step_returns_discount_the_next_rewards_and_stop_at_the_episode_end() -> None:
@@ -70,6 +72,17 @@ def test_n_step_returns_discount_the_next_rewards_and_stop_at_the_episode_end() 
     # what the sample starts from stays the first transition's
     np.testing.assert_allclose(data.states[:, 0], [0, 1, 2, 3, 4, 6])
     np.testing.assert_allclose(data.observations[:, 0], [0, 1, 2, 3, 4, 6])
+
+
+def test_n_step_samples_still_carry_the_one_step_transition_for_the_transition_model() -> None:
+    # T_ψ(s' | s, a) and its reward head model one env step, whatever the critic's n is
+    rewards = [1.0, 2.0, 4.0, 8.0, 1.0, 1.0, 1.0]
+    buffer = filled_buffer(3, rewards, [False, False, False, True, False, False, False])
+    batch = np.array([0, 1, 2, 3, 4, 6])
+    data = buffer._get_samples(batch)
+    np.testing.assert_allclose(data.step_rewards.squeeze(-1), np.array(rewards)[batch])
+    np.testing.assert_allclose(data.step_next_states[:, 0], batch + 1)
+    np.testing.assert_allclose(data.next_states[:, 0], [3, 4, 4, 4, 7, 7])  # the critic's bootstrap point differs
 
 
 def test_a_truncated_window_bootstraps_from_the_truncation() -> None:

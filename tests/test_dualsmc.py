@@ -116,6 +116,32 @@ def test_deterministic_predict_is_a_function_of_observation_and_state() -> None:
     assert not np.array_equal(a3, a4)
 
 
+def test_deterministic_predict_draws_fresh_noise_at_each_step_of_an_episode() -> None:
+    model = tiny_model(resample_every=1)  # every step from a state then makes the same draws before the transition
+    transition = model.particle_filter.transition
+    noise_states = []
+
+    def spy(particles, actions, generator):
+        noise_states.append(generator.get_state().clone())  # where the transition noise of this call starts
+        return transition(particles, actions, generator)
+
+    model.particle_filter.transition = spy
+    obs = gym.make(ENV_ID).reset(seed=1)[0]
+    _, state = model.predict(obs, deterministic=True)
+    _, state2 = model.predict(obs, state=state, deterministic=True)
+    model.predict(obs, state=state2, deterministic=True)
+    # successive steps: different draws for the particles' transition noise (a slot's noise must not repeat)
+    assert len(noise_states) == 3
+    assert not th.equal(noise_states[1], noise_states[2])
+    assert not th.equal(noise_states[0], noise_states[1])
+    # and still a function of (observation, state): the same call again draws the same noise
+    model.predict(obs, state=state, deterministic=True)
+    assert th.equal(noise_states[3], noise_states[1])
+    # a new episode starts from the same draws as the first step
+    model.predict(obs, state=state2, episode_start=np.array([True]), deterministic=True)
+    assert th.equal(noise_states[4], noise_states[0])
+
+
 def test_save_load_gives_the_same_deterministic_predictions(tmp_path) -> None:
     model = tiny_model()
     model.learn(60)
@@ -467,6 +493,28 @@ def test_n_step_targets_reach_the_critic(monkeypatch) -> None:
     allowed = np.array([0.9, 0.81, 0.729])
     assert np.all(np.isclose(discounts.numpy()[:, None], allowed[None]).any(axis=1))
     assert np.isclose(float(discounts.min()), 0.729)
+
+
+def test_with_n_step_targets_the_transition_model_still_learns_one_env_step(monkeypatch) -> None:
+    model = tiny_model(short_episodes(steps=30), learning_starts=10, n_steps=3, gamma=0.9)
+    transition = model.policy.transition_model
+    seen = []
+    log_prob = transition.log_prob
+
+    def spy(states, actions, next_states):
+        seen.append((states.detach().clone(), next_states.detach().clone()))
+        return log_prob(states, actions, next_states)
+
+    monkeypatch.setattr(transition, "log_prob", spy)
+    model.learn(60)
+    assert seen
+    buffer = model.replay_buffer
+    stored = np.concatenate([buffer.states[: buffer.pos, 0], buffer.next_states[: buffer.pos, 0]], axis=-1)  # (s_t, s_{t+1})
+    for states, next_states in seen:
+        pairs = th.cat([states, next_states], dim=-1).numpy()
+        # every (s, s') T is trained on is one stored env step, not a window's (s_t, s_{t+3})
+        distance = np.abs(pairs[:, None] - stored[None]).max(-1).min(-1)
+        np.testing.assert_allclose(distance, 0.0, atol=1e-6)
 
 
 def test_a_checkpoint_with_one_optimizer_group_per_network_still_loads(tmp_path) -> None:

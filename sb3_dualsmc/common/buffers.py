@@ -15,10 +15,10 @@ class BeliefReplayBufferSamples(NamedTuple):
     observations: th.Tensor | dict[str, th.Tensor]  # o_t (B, obs_dim), or a dict of (B, ...) (images stay uint8)
     actions: th.Tensor  # a_t, scaled to [-1, 1] (B, A)
     next_observations: th.Tensor | dict[str, th.Tensor]  # o_{t+1}
-    dones: th.Tensor  # terminal, not truncated (B, 1)
-    rewards: th.Tensor  # r_t (B, 1)
+    dones: th.Tensor  # terminal, not truncated, at the return's end (B, 1)
+    rewards: th.Tensor  # the n-step return r_t + … + γ^{k−1} r_{t+k−1} (n = 1: r_t) (B, 1)
     states: th.Tensor  # true s_t (B, D)
-    next_states: th.Tensor  # true s_{t+1} (B, D)
+    next_states: th.Tensor  # true state at the return's end, s_{t+k} (n = 1: s_{t+1}) (B, D)
     particles: th.Tensor  # the filter's particles weighted by o_t, before resampling (B, K, D)
     belief_mean: th.Tensor  # (B, D)
     top_states: th.Tensor  # (B, M, D)
@@ -28,7 +28,11 @@ class BeliefReplayBufferSamples(NamedTuple):
     next_belief_mean: th.Tensor  # the belief after o_{t+1} (B, D)
     next_top_states: th.Tensor  # (B, M, D)
     next_top_weights: th.Tensor  # (B, M)
-    discounts: th.Tensor  # the discount of the bootstrapped value: γ^n for an n-step return of n transitions (B, 1)
+    discounts: th.Tensor  # the discount of the bootstrapped value: γ^k for an n-step return of k ≤ n transitions (B, 1)
+    # The one-step transition (s_t, a_t, r_t, s_{t+1}) whatever n is: what the transition model and its reward head
+    # learn from (the fields above serve the critic's n-step target).
+    step_rewards: th.Tensor  # r_t (B, 1)
+    step_next_states: th.Tensor  # true s_{t+1} (B, D)
 
 
 #: The fields that an n-step sample takes from its last transition (the bootstrap point) instead of its first
@@ -170,6 +174,10 @@ class _BeliefFields:
                 for name in BELIEF_FIELDS
             ),
             self.to_torch(discounts.astype(np.float32)),
+            self.to_torch(
+                self._normalize_reward(self.rewards[batch_inds, env_indices], env).reshape(-1, 1).astype(np.float32)
+            ),
+            self.to_torch(self.next_states[batch_inds, env_indices]),
         )
 
 

@@ -39,7 +39,8 @@ SelfDualSMC = TypeVar("SelfDualSMC", bound="DualSMC")
 PROPOSER_LOSSES = ("adversarial", "l2", "density", "none")
 PLANNERS = ("dualsmc", "smcp", "pi_smcp")
 
-#: Seed of the private generator that makes ``predict(..., deterministic=True)`` a function of (obs, state).
+#: Seed of the private generator that makes ``predict(..., deterministic=True)`` a function of (obs, state); each call
+#: mixes it with the belief's filter steps (:func:`deterministic_generator`).
 DETERMINISTIC_SEED = 0
 #: With ``mixed_precision``, the planner runs its hidden layers in bfloat16 from this many rows (n_envs × N × M) on:
 #: below it, one env's 90-row matmuls are faster in float32 (measured in benchmarks/speed.py, docs/results.md)
@@ -114,6 +115,20 @@ def cpu_has_amx_bf16() -> bool:
         return False
 
 
+def deterministic_generator(steps: np.ndarray, device: th.device | str) -> th.Generator:
+    """
+    The generator of one deterministic ``predict`` call: seeded by :data:`DETERMINISTIC_SEED` and the filter steps of
+    the belief it starts from (0 for a new episode), so that the action is a function of (observation, state) and yet
+    successive steps of an episode draw fresh noise. (One fixed seed for every call would give each particle slot the
+    same transition noise at every step: between two resamplings it would add up linearly, not as a random walk.)
+
+    :param steps: filter steps of each env's belief, shape (n_envs,)
+    :param device: where the generator draws
+    """
+    seed = np.random.SeedSequence([DETERMINISTIC_SEED, *np.asarray(steps, dtype=np.int64).tolist()]).generate_state(1)[0]
+    return th.Generator(device=device).manual_seed(int(seed))
+
+
 class DualSMC(OffPolicyAlgorithm):
     """
     DualSMC: an adversarially trained particle filter and an SMC planner on its belief, for continuous POMDPs.
@@ -151,7 +166,8 @@ class DualSMC(OffPolicyAlgorithm):
         feeding the replay buffer with the regions that the current policy no longer visits (an episode-level
         ε-greedy). 0 (default): every episode after ``learning_starts`` is planned.
     :param n_steps: the critic's targets are n-step returns r_t + … + γ^{n−1} r_{t+n−1} + γ^n Q(s_{t+n}, a') (cut at
-        episode ends), with a' from the belief after o_{t+n}; 1 (default): the one-step target of SAC
+        episode ends), with a' from the belief after o_{t+n}; 1 (default): the one-step target of SAC. The transition
+        model and its reward head always learn from the one-step transition (s_t, a_t, r_t, s_{t+1}).
     :param n_particles: K, particles per environment
     :param resample_every: resample the particles every ``resample_every`` filter steps (the first included)
     :param proposer_fraction: (K − K') / K, the share of the particles that the proposer replaces at a resampling
@@ -181,7 +197,12 @@ class DualSMC(OffPolicyAlgorithm):
         and the planner plans on the estimate as on the top-1 particle)
     :param discriminator_negatives: how many of the filter's K particles, and how many proposals, each transition
         contributes to Z's loss as negatives (None: all K and K proposals, as the paper). A uniform subsample without
-        replacement keeps the loss unbiased and makes the update much cheaper.
+        replacement keeps the loss unbiased and makes the update much cheaper. The filter's particles enter unweighted
+        (the stored cloud before resampling, as the authors' code), where eq. 2 writes s_old, the particles resampled
+        by weight. Deliberately: the unweighted cloud (resampled at the last resampling, then only propagated) is a
+        reference broader than the posterior, against which Z's optimum is a density ratio that still ranks the
+        particles, while against draws from the posterior itself Z's optimum would flatten to 1/2 wherever the belief
+        is already right.
     :param discriminator_uniform_negatives: states drawn uniformly from the (bounded) state space that each transition
         adds to Z's loss as a third set of negatives (0: none, the paper). The paper's negatives (the filter's and the
         proposer's particles) follow the filter, so Z learns p(s | o) against a moving reference and can score states
@@ -1013,10 +1034,12 @@ class DualSMC(OffPolicyAlgorithm):
         """
         policy = self.policy
         rewards, dones = data.rewards.squeeze(-1), data.dones.squeeze(-1)
-        # Transition model T_ψ: Gaussian likelihood of s' − s, and its reward head (Algorithm 2, line 6).
-        log_prob, predicted_reward = policy.transition_model.log_prob(data.states, data.actions, data.next_states)
+        # Transition model T_ψ: Gaussian likelihood of s' − s, and its reward head (Algorithm 2, line 6), on the one-step
+        # transition (s_t, a_t, r_t, s_{t+1}) even when the critic's targets are n-step returns.
+        log_prob, predicted_reward = policy.transition_model.log_prob(data.states, data.actions, data.step_next_states)
         transition_loss = -log_prob.mean()
-        reward_loss = F.smooth_l1_loss(predicted_reward, rewards)  # Huber: ±100 rewards must not swamp the NLL
+        # Huber: ±100 rewards must not swamp the NLL
+        reward_loss = F.smooth_l1_loss(predicted_reward, data.step_rewards.squeeze(-1))
 
         # Critic Q_ω on the true state (SAC; the policy's next action comes from the next belief).
         ent_coef = self.log_ent_coef.detach().exp() if self.log_ent_coef is not None else self.ent_coef_tensor
@@ -1235,23 +1258,24 @@ class DualSMC(OffPolicyAlgorithm):
             advanced through the transition model with the returned action.
         :param episode_start: (n,) booleans, True where a new episode starts (its belief restarts from the prior)
         :param deterministic: make the action a function of (observation, state): the filter's and the planner's
-            noise come from a generator reset to a fixed seed, and the highest-weight trajectory is executed
+            noise come from a generator seeded by a fixed seed and the belief's filter steps
+            (:func:`deterministic_generator`), and the highest-weight trajectory is executed
         :return: the action (unscaled to the action space) and the next belief state
         """
         obs, vectorized = self._check_observation(observation)
         n_envs = observation_batch_size(obs)
         self.policy.set_training_mode(False)
         with th.inference_mode():
+            belief = None if state is None else self._belief_from_state(state, n_envs)
+            starts = None if episode_start is None else np.asarray(episode_start, dtype=bool).reshape(n_envs)
             generator = None
             if deterministic:
-                generator = th.Generator(device=self.device).manual_seed(DETERMINISTIC_SEED)
-            if state is None:
+                steps = np.zeros(n_envs, dtype=np.int64) if belief is None else belief.steps.cpu().numpy()
+                generator = deterministic_generator(np.where(starts, 0, steps) if starts is not None else steps, self.device)
+            if belief is None:
                 belief = self.particle_filter.initial_belief(n_envs, self.device, generator)
-            else:
-                belief = self._belief_from_state(state, n_envs)
-                if episode_start is not None:
-                    mask = th.as_tensor(np.asarray(episode_start, dtype=bool).reshape(n_envs), device=self.device)
-                    belief = self.particle_filter.reset(belief, mask, generator)
+            elif starts is not None:
+                belief = self.particle_filter.reset(belief, th.as_tensor(starts, device=self.device), generator)
             obs_t = self._obs_tensor(obs)
             belief, summary = self.particle_filter.update(belief, obs_t)
             self._count_degenerate(summary)
