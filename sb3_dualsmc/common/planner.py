@@ -53,7 +53,9 @@ class SMCPlanner:
     execute the highest-weight trajectory).
 
     :param n_trajectories: N
-    :param horizon: H, the number of planning steps
+    :param horizon: H, the number of planning steps: actions scored per trajectory. Algorithm 2's loop "for i = t:t+H"
+        is read as the H steps t … t+H−1 (the trajectory x_{t:t+H} has H + 1 states), so that H = 1 (the modified
+        Reacher's column C) scores the executed action alone
     :param resample_every: resample the trajectories after every ``resample_every``-th planning step
     :param resampling: the resampling scheme's name (see :mod:`sb3_dualsmc.common.resampling`)
     """
