@@ -57,6 +57,41 @@ def test_the_held_out_episodes_are_fixed_and_disjoint_from_training_seeds() -> N
     assert validation.episode_lengths != first.episode_lengths
 
 
+class TouchAndLeave(gym.Env):
+    """
+    Five steps; ``is_success`` is True at step 2 (a fingertip that touches the target), and at step 5 too unless
+    ``finish_away`` (it moved on).
+    """
+
+    observation_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+    action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+
+    def __init__(self, finish_away: bool) -> None:
+        self.finish_away = finish_away
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        success = self.t == 2 or (self.t == 5 and not self.finish_away)
+        return np.zeros(1, np.float32), 0.0, False, self.t == 5, {"is_success": success}
+
+
+class StillAgent:
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        return np.zeros((len(obs), 1), np.float32), state
+
+
+@pytest.mark.parametrize("finish_away", [True, False])
+def test_success_is_read_from_the_last_step_of_an_episode(finish_away: bool) -> None:
+    result = evaluate_pomdp(StillAgent(), lambda: TouchAndLeave(finish_away), n_episodes=3, batch_size=2)
+    assert result.episode_lengths == [5, 5, 5]
+    assert result.success_rate == (0.0 if finish_away else 1.0)
+
+
 class StepCountingAgent(ScriptedAgent):
     """The scripted agent with a recurrent state: the steps each row has acted since its episode started."""
 

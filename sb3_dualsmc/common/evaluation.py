@@ -3,7 +3,8 @@ The held-out evaluation protocol for POMDP agents (the paper's floor-positioning
 
 :func:`evaluate_pomdp` runs a fixed set of seeded episodes, disjoint from training, with the agent acting through
 ``predict(obs, state, episode_start, deterministic)`` exactly as a user would, several episodes side by side in one
-batched ``predict`` call. It reports the success rate (``info["is_success"]`` within the time limit), the mean steps of
+batched ``predict`` call. It reports the success rate (``info["is_success"]`` at the episode's last step, within the
+time limit), the mean steps of
 successful episodes, the rate of episodes that entered a −100 false target, and, for agents that expose a belief,
 the filter RMSE ‖belief mean − true state‖ per time step averaged over episodes (the belief after weighting o_t
 against s_t).
@@ -179,8 +180,10 @@ def evaluate_pomdp(
                 lengths[e] += 1
                 returns[e] += r
                 false_hits[e] |= r <= -100
-                successes[e] |= bool(info.get("is_success", False))
                 if terminated or truncated:
+                    # the episode's last info decides, as SB3's Monitor and EvalCallback read it (a Reacher fingertip
+                    # that touched the target once and left is no success)
+                    successes[e] = bool(info.get("is_success", False))
                     if bar is not None:
                         bar.update(1)
                     if next_episode < n_episodes:
