@@ -63,9 +63,9 @@ def main() -> None:
     parser.add_argument("--out", default=str(RESULTS_DIR / "transition_probe.json"))
     args = parser.parse_args()
 
+    import dualsmc_envs  # noqa: F401  (registers the envs)
     import torch as th
 
-    import dualsmc_envs  # noqa: F401  (registers the envs)
     from sb3_dualsmc import DualSMC
 
     th.set_num_threads(args.threads)
