@@ -65,6 +65,7 @@ ZOO_USER_ERRORS = (
     "No model found for",
     "No checkpoint found for",
     "The trained_agent must be",
+    "The held-out protocol runs raw environments",
 )
 
 #: DualSMC's search space for ``train -optimize`` (a parameter fixed with ``-params`` is not searched).
@@ -736,6 +737,8 @@ def evaluate(argv: Sequence[str], prog: str = "sb3-dualsmc evaluate") -> dict[st
     parser.add_argument("--num-threads", type=int, default=-1, help="torch threads (-1: default)")
     _add_evaluation_options(parser)
     args = parser.parse_args(argv)
+    if args.episodes < 1 or args.eval_batch_size < 1:
+        parser.error(f"--episodes and --eval-batch-size must be >= 1, got {args.episodes} and {args.eval_batch_size}")
     with _zoo_errors(prog):
         check_env_id(args.env)
         if args.model is None:

@@ -271,6 +271,43 @@ def test_an_env_without_a_state_space_or_with_discrete_actions_is_refused() -> N
         tiny_model(DiscreteActions())
 
 
+class HiddenStateSpace(gym.Wrapper):
+    """The floor domain without its ``state_space`` attributes (the true state still in info)."""
+
+    state_space = None
+    initial_state_space = None
+
+
+def test_a_model_given_its_state_space_explicitly_loads_with_its_env(tmp_path) -> None:
+    with pytest.raises(ValueError, match="state_space"):
+        tiny_model(HiddenStateSpace(gym.make(ENV_ID)))
+    space = spaces.Box(np.zeros(2, np.float32), np.array([2.0, 1.0], np.float32))
+    model = tiny_model(HiddenStateSpace(gym.make(ENV_ID)), state_space=space)
+    model.learn(30)
+    model.save(tmp_path / "model.zip")
+    loaded = DualSMC.load(tmp_path / "model.zip", env=HiddenStateSpace(gym.make(ENV_ID)))
+    assert loaded.state_space == space
+    obs = gym.make(ENV_ID).reset(seed=3)[0]
+    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    loaded.learn(10)  # and it trains on
+
+
+@pytest.mark.parametrize("wrapper", ["normalize", "frame_stack"])
+def test_learn_reads_the_true_state_through_vec_env_wrappers(wrapper: str) -> None:
+    from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
+
+    base = short_episodes(2, steps=8)
+    env = VecNormalize(base) if wrapper == "normalize" else VecFrameStack(base, n_stack=2)
+    model = tiny_model(env)
+    model.learn(40)  # 20 steps of 2 envs: episode ends (reset infos) included
+    np.testing.assert_allclose(model._last_states, np.stack(base.get_attr("state")))
+    buffer = model.replay_buffer
+    np.testing.assert_allclose(
+        buffer.next_states[: buffer.pos - 1][~buffer.dones[: buffer.pos - 1].astype(bool)],
+        buffer.states[1 : buffer.pos][~buffer.dones[: buffer.pos - 1].astype(bool)],
+    )
+
+
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [

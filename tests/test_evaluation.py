@@ -80,6 +80,12 @@ class TouchAndLeave(gym.Env):
         return np.zeros(1, np.float32), 0.0, False, self.t == 5, {"is_success": success}
 
 
+@pytest.mark.parametrize(("kwargs", "name"), [({"n_episodes": 0}, "n_episodes"), ({"batch_size": -1}, "batch_size")])
+def test_no_episodes_or_no_batch_is_refused(kwargs: dict, name: str) -> None:
+    with pytest.raises(ValueError, match=f"{name} must be an integer >= 1"):
+        evaluate_pomdp(ScriptedAgent(), ENV_ID, **{"n_episodes": 2, **kwargs})
+
+
 class StillAgent:
     def predict(self, obs, state=None, episode_start=None, deterministic=False):
         return np.zeros((len(obs), 1), np.float32), state

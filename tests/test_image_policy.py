@@ -165,3 +165,13 @@ def test_the_held_out_protocol_evaluates_a_model_on_dict_observations(trained: D
     # the belief mean after each observation against info["state"] (5-D): a finite RMSE per step
     assert result.rmse_per_step is not None and len(result.rmse_per_step) == max(result.episode_lengths)
     assert np.all(np.isfinite(result.rmse_per_step)) and result.mean_rmse > 0
+
+
+def test_the_image_encoder_has_the_papers_strides() -> None:
+    # Table "Network details": 3x3 convolutions of 16, 32 (stride 2), max-pool 2, 64 (stride 2): a 64x64 image -> 3x3x64
+    encoder = ImageEncoder((3, 64, 64))
+    strides = [conv.stride for conv in encoder.convs if isinstance(conv, th.nn.Conv2d)]
+    assert strides == [(2, 2)] * 3
+    assert encoder.fc[0].in_features == 3 * 3 * 64
+    assert ImageEncoder((3, 64, 64), last_stride=1).fc[0].in_features == 5 * 5 * 64  # the light-dark zoo entry's
+    assert encoder(th.zeros(2, 3, 64, 64, dtype=th.uint8)).shape == (2, 64)

@@ -699,3 +699,21 @@ def test_recurrent_encoder_step_matches_nn_lstm():
     assert th.allclose(h_new, h_ref.transpose(0, 1), atol=1e-6)
     assert th.allclose(c_new, c_ref.transpose(0, 1), atol=1e-6)
     assert h_new.shape == (3, 2, 5)
+
+
+def test_proposals_squash_only_the_bounded_state_dimensions():
+    # x in [0, 2], y unbounded: the proposer's tanh bounds x and must leave y free
+    space = spaces.Box(np.array([0.0, -np.inf], np.float32), np.array([2.0, np.inf], np.float32))
+    normalizer = StateNormalizer(space)
+    raw = th.tensor([[5.0, 7.0], [-5.0, -7.0], [0.0, 0.5]])
+    states = normalizer.squash(raw)
+    np.testing.assert_allclose(states[:, 1], raw[:, 1])
+    np.testing.assert_allclose(states[:, 0], 1.0 + th.tanh(raw[:, 0]), rtol=1e-6)
+    th.manual_seed(0)
+    proposer = Proposer(4, normalizer, [16], 8, 2, [16])
+    with th.no_grad():
+        proposer.head.rest[-1][-1].bias.copy_(th.tensor([0.0, 50.0]))  # push y far beyond (-1, 1)
+    with th.no_grad():
+        proposals = proposer(th.zeros(3, 4), 5)
+    assert bool((proposals[..., 0] >= 0).all() and (proposals[..., 0] <= 2).all())
+    assert float(proposals[..., 1].min()) > 10.0

@@ -225,6 +225,7 @@ def test_every_zoo_configs_entry_builds(tmp_path: Path) -> None:
             ["enjoy", "--env", "FloorPositioning-v9"],
             f"FloorPositioning-v9 not found in gym registry, you maybe meant {ENV_ID}?",
         ),
+        (["evaluate", "--episodes", "0"], "--episodes and --eval-batch-size must be >= 1, got 0 and 50"),
     ],
 )
 def test_a_wrong_env_id_or_algorithm_gets_the_zoos_message_not_a_traceback(

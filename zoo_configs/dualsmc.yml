@@ -84,6 +84,8 @@ ModifiedReacher-v0:
 # the whole run by a 100,000-transition buffer, and sin/cos features of the state for T, Q and pi (as the floor's
 # entry): with the state given, DualSMC then finds the goal in every seed tried, ahead of SAC; column B as the paper
 # (gamma 0.95, 2,000 random steps, no features) learned to stay on its platform.
+# image_last_stride=1: the encoder those runs were measured with (5x5x64 features before the FC layer); the paper's
+# table gives stride 2 for the third convolution too (3x3x64, the policy's default), not yet measured here.
 LightDark3D-v0:
   n_timesteps: !!float 4e5
   policy: "MultiInputPolicy"
@@ -103,4 +105,4 @@ LightDark3D-v0:
   train_freq: 1
   gradient_steps: 1
   discriminator_negatives: 16
-  policy_kwargs: "dict(net_arch=dict(observation_head=[128, 128, 128], proposer_head=[128, 128, 128], transition=[128, 128, 128], critic=[128, 128], actor=[128, 128]), image_feature_dim=64, lstm_hidden_size=64, lstm_layers=2, proposer_noise_dim=64, state_fourier_frequencies=5, fourier_networks=('transition_model', 'critic', 'actor'))"
+  policy_kwargs: "dict(net_arch=dict(observation_head=[128, 128, 128], proposer_head=[128, 128, 128], transition=[128, 128, 128], critic=[128, 128], actor=[128, 128]), image_feature_dim=64, image_last_stride=1, lstm_hidden_size=64, lstm_layers=2, proposer_noise_dim=64, state_fourier_frequencies=5, fourier_networks=('transition_model', 'critic', 'actor'))"

@@ -126,6 +126,9 @@ def evaluate_pomdp(
     :param batch_size: episodes run side by side (one batched ``predict`` per step)
     :param progress_bar: show a tqdm progress bar over episodes
     """
+    for name, value in (("n_episodes", n_episodes), ("batch_size", batch_size)):
+        if not isinstance(value, int | np.integer) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     make = (lambda: gym.make(env_id)) if isinstance(env_id, str) else env_id
     lengths = np.zeros(n_episodes, dtype=int)
     successes = np.zeros(n_episodes, dtype=bool)

@@ -142,8 +142,9 @@ class StateNormalizer(nn.Module):
         low = np.asarray(state_space.low, dtype=np.float64)
         high = np.asarray(state_space.high, dtype=np.float64)
         bounded = np.isfinite(low) & np.isfinite(high)
-        center = np.where(bounded, (low + high) / 2.0, 0.0)
-        half = np.where(bounded, (high - low) / 2.0, 1.0)
+        low_b, high_b = np.where(bounded, low, 0.0), np.where(bounded, high, 0.0)  # no inf arithmetic
+        center = np.where(bounded, (low_b + high_b) / 2.0, 0.0)
+        half = np.where(bounded, (high_b - low_b) / 2.0, 1.0)
         half = np.where(half > 0, half, 1.0)
         self.register_buffer("center", th.as_tensor(center, dtype=th.float32))
         self.register_buffer("half_range", th.as_tensor(half, dtype=th.float32))
@@ -153,6 +154,7 @@ class StateNormalizer(nn.Module):
         self.fourier_frequencies = int(fourier_frequencies)
         # not persistent: checkpoints without the encoding keep their state dict
         self.register_buffer("_bounded_index", th.as_tensor(np.flatnonzero(bounded), dtype=th.long), persistent=False)
+        self.register_buffer("_bounded_mask", th.as_tensor(bounded), persistent=False)
         octaves = th.pi * 2.0 ** th.arange(self.fourier_frequencies, dtype=th.float32)
         self.register_buffer("_octaves", octaves, persistent=False)
         #: size of :meth:`features`' output: D + 2 · L · (number of bounded dimensions)
@@ -172,6 +174,13 @@ class StateNormalizer(nn.Module):
     def denormalize(self, unit: th.Tensor) -> th.Tensor:
         """Inverse of :meth:`forward`."""
         return unit * self.half_range + self.center
+
+    def squash(self, out: th.Tensor) -> th.Tensor:
+        """A network's raw output (..., D) as a state: through tanh into the bounds on the bounded dimensions, unchanged
+        on the unbounded ones."""
+        if not self.bounded:
+            return out
+        return self.denormalize(th.where(self._bounded_mask, th.tanh(out), out))
 
     def clamp(self, state: th.Tensor) -> th.Tensor:
         """Clamp a state into the state space's bounds (particles never leave it)."""
@@ -208,14 +217,19 @@ class MLPEncoder(nn.Sequential):
 class ImageEncoder(nn.Module):
     """
     The paper's light-dark image encoder (Table "Network details"): Conv2d(16, 3×3, stride 2) → ReLU → Conv2d(32, 3×3,
-    stride 2) → ReLU → MaxPool(2) → Conv2d(64, 3×3) → ReLU → Dropout(0.2) → FC ``feature_dim`` → ReLU.
+    stride 2) → ReLU → MaxPool(2) → Conv2d(64, 3×3, stride 2) → ReLU → Dropout(0.2) → FC ``feature_dim`` → ReLU
+    (a 64×64 image: 3×3×64 features before the FC layer).
 
     :param image_shape: (channels, height, width) of the image; uint8 images are scaled to [0, 1] here
     :param feature_dim: size of the output feature
     :param dropout: dropout probability after the last convolution
+    :param last_stride: stride of the third convolution (2: the paper's table; 1 keeps 5×5×64 features of a 64×64
+        image, the encoder of the light-dark runs of sessions 9-18)
     """
 
-    def __init__(self, image_shape: tuple[int, int, int], feature_dim: int = 64, dropout: float = 0.2) -> None:
+    def __init__(
+        self, image_shape: tuple[int, int, int], feature_dim: int = 64, dropout: float = 0.2, last_stride: int = 2
+    ) -> None:
         super().__init__()
         channels = image_shape[0]
         self.convs = nn.Sequential(
@@ -224,7 +238,7 @@ class ImageEncoder(nn.Module):
             nn.Conv2d(16, 32, 3, stride=2),
             nn.ReLU(),
             nn.MaxPool2d(2),
-            nn.Conv2d(32, 64, 3),
+            nn.Conv2d(32, 64, 3, stride=last_stride),
             nn.ReLU(),
             nn.Dropout(dropout),
             nn.Flatten(),
@@ -455,10 +469,7 @@ class Proposer(nn.Module):
         feature = self.encoder(obs, image_feature)
         n = feature.shape[0]
         noise = th.randn(n, n_samples, self.noise_dim, device=feature.device, generator=generator, dtype=feature.dtype)
-        out = self.head(feature, noise)
-        if self.normalizer.bounded:
-            out = self.normalizer.denormalize(th.tanh(out))
-        return out
+        return self.normalizer.squash(self.head(feature, noise))
 
 
 class TransitionModel(nn.Module):
@@ -659,5 +670,4 @@ class LSTMStateEstimator(RecurrentObservationEncoder):
 
     def estimate(self, features: th.Tensor) -> th.Tensor:
         """The state estimate from the LSTM feature, (B, D)."""
-        out = self.head(features)
-        return self.normalizer.denormalize(th.tanh(out)) if self.normalizer.bounded else out
+        return self.normalizer.squash(self.head(features))

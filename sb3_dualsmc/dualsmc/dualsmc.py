@@ -416,7 +416,7 @@ class DualSMC(OffPolicyAlgorithm):
         self._compiled_plan: Callable[..., PlanResult] | None = None
         self._parameters_version = 0
         self._exploration_rng = np.random.default_rng(seed)
-        if self.env is not None:
+        if self.env is not None and _init_setup_model:  # (``load`` restores them from the saved data instead)
             self._read_env_spaces()
         if _init_setup_model:
             self._setup_model()
@@ -427,6 +427,12 @@ class DualSMC(OffPolicyAlgorithm):
         a ``SubprocVecEnv`` for a missing attribute ends its worker."""
         assert self.env is not None
         return self.env.get_attr(name)[0] if self.env.has_attr(name) else None
+
+    def _reset_infos(self) -> list[dict[str, Any]]:
+        """The infos of the envs' last resets. Only the innermost VecEnv fills them: a ``VecEnvWrapper`` (VecNormalize,
+        VecFrameStack) keeps an empty list of its own, so read them there."""
+        assert self.env is not None
+        return self.env.unwrapped.reset_infos
 
     def _read_env_spaces(self) -> None:
         if not isinstance(self.action_space, spaces.Box):
@@ -844,7 +850,7 @@ class DualSMC(OffPolicyAlgorithm):
         if will_reset or self._belief is None:
             assert self.env is not None and self._last_obs is not None
             self._exploring = self._draw_exploring(self.n_envs)
-            self._last_states = self._true_states(self.env.reset_infos, "reset")
+            self._last_states = self._true_states(self._reset_infos(), "reset")
             with th.inference_mode():
                 belief = self.particle_filter.initial_belief(self.n_envs, self.device)
                 self._belief, self._summary = self.particle_filter.update(belief, self._obs_tensor(self._last_obs))
@@ -947,7 +953,8 @@ class DualSMC(OffPolicyAlgorithm):
             assert self.env is not None
             done_mask = th.as_tensor(dones.astype(bool), device=self.device)
             idx = np.flatnonzero(dones)
-            self._last_states[idx] = self._true_states([self.env.reset_infos[i] for i in idx], "reset")
+            reset_infos = self._reset_infos()
+            self._last_states[idx] = self._true_states([reset_infos[i] for i in idx], "reset")
             if self._exploring is not None:
                 self._exploring[idx] = self._draw_exploring(len(idx))
             with th.inference_mode():

@@ -62,6 +62,8 @@ class DualSMCPolicy(BasePolicy):
     :param proposer_feature_dim: size of P's observation feature
     :param proposer_noise_dim: size of P's noise ε
     :param image_feature_dim: size of the shared image encoder's output (``Dict`` observations)
+    :param image_last_stride: stride of the image encoder's third convolution (2: the paper's table; see
+        :class:`ImageEncoder`)
     :param use_proposer: build P (False for the "DualSMC w/o proposer" ablation)
     :param use_lstm_filter: also build the LSTM state estimator of the "LSTM filter" baseline
     :param n_critics: number of Q-networks
@@ -91,6 +93,7 @@ class DualSMCPolicy(BasePolicy):
         proposer_feature_dim: int = 64,
         proposer_noise_dim: int = 64,
         image_feature_dim: int = 64,
+        image_last_stride: int = 2,
         use_proposer: bool = True,
         use_lstm_filter: bool = False,
         n_critics: int = 2,
@@ -121,6 +124,7 @@ class DualSMCPolicy(BasePolicy):
         self.proposer_feature_dim = proposer_feature_dim
         self.proposer_noise_dim = proposer_noise_dim
         self.image_feature_dim = image_feature_dim
+        self.image_last_stride = image_last_stride
         self.use_proposer = use_proposer
         self.use_lstm_filter = use_lstm_filter
         self.n_critics = n_critics
@@ -176,7 +180,8 @@ class DualSMCPolicy(BasePolicy):
         if self.image_key is None:
             obs_dim = int(np.prod(self.observation_space.shape))
         else:  # one image encoder, trained by Z (or by the LSTM filter), read by P
-            self.image_encoder = ImageEncoder(self.observation_space[self.image_key].shape, self.image_feature_dim)
+            image_shape = self.observation_space[self.image_key].shape
+            self.image_encoder = ImageEncoder(image_shape, self.image_feature_dim, last_stride=self.image_last_stride)
             z_encoder, p_encoder = self._dict_encoder(False), self._dict_encoder(True)
             lstm_encoder = self._dict_encoder(False)
         self.observation_model = ObservationModel(
@@ -252,6 +257,7 @@ class DualSMCPolicy(BasePolicy):
             proposer_feature_dim=self.proposer_feature_dim,
             proposer_noise_dim=self.proposer_noise_dim,
             image_feature_dim=self.image_feature_dim,
+            image_last_stride=self.image_last_stride,
             use_proposer=self.use_proposer,
             use_lstm_filter=self.use_lstm_filter,
             n_critics=self.n_critics,
