@@ -180,3 +180,35 @@ def lock_run_dir(run_dir: Path) -> None:
     handle.write(f"{os.getpid()}\n")
     handle.flush()
     _HELD_LOCKS.append(handle)
+
+
+def load_for_resume(algo_class: Any, path: str | Path, env: Any, seed: int) -> Any:
+    """
+    Load a checkpoint to continue training on ``env``, reseeded with this part's ``seed``. SB3's ``load`` calls
+    ``_setup_model``, which reseeds python, numpy, torch, the action space and the env with the seed saved in the
+    checkpoint: without reseeding, every resumed part would replay the first part's episodes and random draws.
+    """
+    model = algo_class.load(path, env=env)
+    model.set_random_seed(seed)
+    return model
+
+
+def save_together(writers: list[tuple[Any, str | Path]]) -> None:
+    """
+    Write a checkpoint's files to temporary names first, then rename each onto its path: a run killed while writing
+    keeps its previous complete set, and the renames leave microseconds, not seconds, between the files.
+
+    :param writers: (what, path) pairs: ``what`` is a function that saves to the path it is given (``model.save``,
+        ``model.save_replay_buffer``) or the text of the file
+    """
+    staged = []
+    for what, path in writers:
+        path = Path(path)
+        tmp = path.with_name(f".tmp.{path.name}")  # same suffix, so SB3 appends none
+        if isinstance(what, str):
+            tmp.write_text(what)
+        else:
+            what(tmp)
+        staged.append((tmp, path))
+    for tmp, path in staged:
+        os.replace(tmp, path)

@@ -29,7 +29,13 @@ from pathlib import Path
 from typing import Any
 
 import torch as th
-from _results import RESULTS_DIR, lock_run_dir, plot_curve  # benchmarks/_results.py (the script's folder is on sys.path)
+from _results import (  # benchmarks/_results.py (the script's folder is on sys.path)
+    RESULTS_DIR,
+    load_for_resume,
+    lock_run_dir,
+    plot_curve,
+    save_together,
+)
 from stable_baselines3.common.callbacks import BaseCallback
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -96,7 +102,7 @@ def main() -> None:
     config = zoo.constructor_kwargs(config, env.action_space.shape[0])
     algo_class = ALGOS[args.algo]
     if progress:
-        model = algo_class.load(run_dir / "model.zip", env=env)
+        model = load_for_resume(algo_class, run_dir / "model.zip", env, args.seed + resumes)
         if (run_dir / "replay_buffer.pkl").exists():
             model.load_replay_buffer(run_dir / "replay_buffer.pkl")
         train_seconds = float(progress["train_seconds"])
@@ -130,11 +136,12 @@ def main() -> None:
             print(json.dumps(point), flush=True)
             plot_curve(curve, out.with_suffix(".png"), f"{args.algo} on {args.env} (seed {args.seed})")
         if run_dir:
-            model.save(run_dir / "model.zip")
-            if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
-                model.save_replay_buffer(run_dir / "replay_buffer.pkl")
             state = {"train_seconds": round(train_seconds, 1), "env_steps": int(model.num_timesteps), "resumes": resumes}
-            progress_path.write_text(json.dumps({**state, "curve": curve}))
+            text = json.dumps({**state, "curve": curve})
+            writers = [(model.save, run_dir / "model.zip"), (text, progress_path)]
+            if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
+                writers.insert(0, (model.save_replay_buffer, run_dir / "replay_buffer.pkl"))
+            save_together(writers)
             print(json.dumps(state), flush=True)
 
     record: dict[str, Any] = {

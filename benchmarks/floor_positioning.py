@@ -27,7 +27,13 @@ import time
 from pathlib import Path
 
 import torch as th
-from _results import lock_run_dir, machine, plot_curve  # benchmarks/_results.py (the script's folder is on sys.path)
+from _results import (  # benchmarks/_results.py (the script's folder is on sys.path)
+    load_for_resume,
+    lock_run_dir,
+    machine,
+    plot_curve,
+    save_together,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -128,8 +134,9 @@ def main() -> None:
 
     if ckpt.exists():
         n_envs = int(json.loads(curve_path.read_text()).get("n_envs", 1))
-        env = make_vec_env(args.env, n_envs=n_envs, seed=args.seed + model_resumes(run_dir), wrapper_class=wrapper)
-        model = DualSMC.load(ckpt, env=env)
+        part_seed = args.seed + model_resumes(run_dir)
+        env = make_vec_env(args.env, n_envs=n_envs, seed=part_seed, wrapper_class=wrapper)
+        model = load_for_resume(DualSMC, ckpt, env, part_seed)  # fresh episodes and draws in each part
         model.load_replay_buffer(buffer_path)
         record = json.loads(curve_path.read_text())
         print(f"resumed at {model.num_timesteps} steps from {ckpt}")
@@ -178,12 +185,11 @@ def main() -> None:
         record["curve"].append(point)
         if point["success_rate"] >= max(p["success_rate"] for p in record["curve"]):
             model.save(run_dir / "best_model.zip")  # the best by curve success so far (the zoo's best_model.zip)
-        model.save(ckpt)
         if args.keep_checkpoints:
             model.save(run_dir / f"model_{model.num_timesteps}.zip")
-        model.save_replay_buffer(buffer_path)
-        curve_path.write_text(json.dumps(record, indent=1))
-        out.write_text(json.dumps(record, indent=1))
+        text = json.dumps(record, indent=1)
+        save_together([(model.save_replay_buffer, buffer_path), (model.save, ckpt), (text, curve_path)])
+        out.write_text(text)
         plot_curve(record["curve"], out.with_suffix(".png"), f"DualSMC on {args.env}")
         plot_episode(model, args.env, out.with_name(f"{out.stem}_episode.png"), make_env)
         print(json.dumps(point), flush=True)

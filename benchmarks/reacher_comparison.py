@@ -148,7 +148,7 @@ def train(method: str, seed: int, args: argparse.Namespace) -> None:
     from stable_baselines3.common.env_util import make_vec_env
 
     run_dir = Path(args.runs_dir) / f"{method}_seed{seed}"
-    from _results import lock_run_dir  # benchmarks/_results.py (the script's folder is on sys.path)
+    from _results import load_for_resume, lock_run_dir, save_together  # benchmarks/_results.py (on sys.path)
 
     lock_run_dir(run_dir)  # makes it; held until the process exits
     ckpt, buffer_path, record_path = run_dir / "model.zip", run_dir / "replay_buffer.pkl", run_dir / "record.json"
@@ -157,7 +157,7 @@ def train(method: str, seed: int, args: argparse.Namespace) -> None:
         n_envs = int(_config(_algo(method)).get("n_envs", 1))
         seed_now = seed + 1000 * len(record["returns"])
         env = make_vec_env(ENV_ID, n_envs=n_envs, seed=seed_now, wrapper_class=_wrapper(method))
-        model = _prepare(method, _algo_class(method).load(ckpt, env=env))
+        model = _prepare(method, load_for_resume(_algo_class(method), ckpt, env, seed_now))
         if buffer_path.exists():
             model.load_replay_buffer(buffer_path)
     else:
@@ -184,10 +184,11 @@ def train(method: str, seed: int, args: argparse.Namespace) -> None:
         start = time.perf_counter()
         model.learn(n * EPISODE_STEPS, reset_num_timesteps=False, callback=Returns())
         record["train_seconds"] = round(record["train_seconds"] + time.perf_counter() - start, 1)
-        model.save(ckpt)
+        text = json.dumps(record)
+        writers = [(model.save, ckpt), (text, record_path)]
         if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
-            model.save_replay_buffer(buffer_path)
-        record_path.write_text(json.dumps(record))
+            writers.insert(0, (model.save_replay_buffer, buffer_path))
+        save_together(writers)
         recent = record["returns"][-WINDOW:]
         print(
             f"{method} seed {seed}: {len(record['returns'])} episodes, last {len(recent)}: {np.mean(recent):.2f}", flush=True

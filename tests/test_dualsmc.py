@@ -532,6 +532,23 @@ def test_n_step_targets_reach_the_critic(monkeypatch) -> None:
     assert np.isclose(float(discounts.min()), 0.729)
 
 
+def test_n_step_windows_stop_where_a_resumed_run_resets_the_episodes(tmp_path) -> None:
+    model = tiny_model(short_episodes(steps=200), learning_starts=10, n_steps=3, gamma=0.9)
+    model.learn(30)  # one unfinished episode
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    resumed = DualSMC.load(tmp_path / "model.zip", env=short_episodes(steps=200))
+    resumed.load_replay_buffer(tmp_path / "buffer.pkl")
+    resumed.learn(10, reset_num_timesteps=False)  # the env restarts: a new episode from transition 30 on
+    buffer = resumed.replay_buffer
+    assert buffer.pos == 40 and not buffer.dones[:40].any()
+    _, last, discounts = buffer._n_step_returns(np.array([27, 28, 29, 30]), np.zeros(4, dtype=int), None)
+    # windows from 28 and 29 end at 29, the cut episode's last transition, bootstrapping from its next state
+    np.testing.assert_array_equal(last, [29, 29, 29, 32])
+    np.testing.assert_allclose(discounts.squeeze(-1), [0.729, 0.81, 0.9, 0.729], rtol=1e-6)
+    assert bool(buffer.timeouts[29, 0]) and not bool(buffer._get_samples(np.array([29])).dones)
+
+
 def test_with_n_step_targets_the_transition_model_still_learns_one_env_step(monkeypatch) -> None:
     model = tiny_model(short_episodes(steps=30), learning_starts=10, n_steps=3, gamma=0.9)
     transition = model.policy.transition_model

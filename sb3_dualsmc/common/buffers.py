@@ -132,6 +132,18 @@ class _BeliefFields:
         self._staged = False
         super().add(obs, next_obs, action, reward, done, infos)
 
+    def end_windows_at_newest(self) -> None:
+        """
+        The envs are about to be reset mid-episode (``learn`` resets them on a new start and after a load): their newest
+        transitions end the episodes recorded so far, so n-step windows must stop there instead of running into the next
+        episode. They are marked as truncations (their value still bootstraps from their own next state); a terminal
+        one stays terminal.
+        """
+        if self.pos == 0 and not self.full:
+            return
+        last = (self.pos - 1) % self.buffer_size
+        self.timeouts[last] = np.logical_or(self.timeouts[last], np.logical_not(self.dones[last]))
+
     def _observation_batch(self, store: Any, batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None) -> Any:
         raise NotImplementedError
 

@@ -846,6 +846,8 @@ class DualSMC(OffPolicyAlgorithm):
         progress_bar: bool = False,
     ) -> tuple[int, Any]:
         will_reset = reset_num_timesteps or self._last_obs is None
+        if will_reset and isinstance(self.replay_buffer, BeliefReplayBuffer | BeliefDictReplayBuffer):
+            self.replay_buffer.end_windows_at_newest()  # SB3 resets the envs: the episodes in the buffer end here
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if will_reset or self._belief is None:
             assert self.env is not None and self._last_obs is not None

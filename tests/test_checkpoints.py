@@ -1,0 +1,54 @@
+"""The benchmark scripts' checkpoints: a resumed part draws fresh episodes, and a checkpoint's files are replaced together."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from stable_baselines3.common.env_util import make_vec_env
+from tiny import tiny_model
+
+from sb3_dualsmc import DualSMC
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from _results import load_for_resume, save_together
+
+ENV = "dualsmc_envs:FloorPositioning-v0"
+
+
+def _env(seed: int):
+    return make_vec_env(ENV, n_envs=1, seed=seed, env_kwargs={"max_episode_steps": 200})
+
+
+def test_a_resumed_part_starts_fresh_episodes_where_sb3s_load_replays_the_first_parts(tmp_path: Path) -> None:
+    model = tiny_model(_env(0), seed=0)
+    model.learn(20)  # transition 0 holds the first part's first start state
+    model.save(tmp_path / "model.zip")
+    first_start = model.replay_buffer.states[0, 0].copy()
+
+    replayed = DualSMC.load(tmp_path / "model.zip", env=_env(1))  # SB3 reseeds the env with the saved seed 0
+    replayed.learn(1, reset_num_timesteps=False)
+    np.testing.assert_allclose(replayed.replay_buffer.states[0, 0], first_start)
+
+    resumed = load_for_resume(DualSMC, tmp_path / "model.zip", _env(1), seed=1)
+    resumed.learn(1, reset_num_timesteps=False)
+    assert not np.allclose(resumed.replay_buffer.states[0, 0], first_start)
+    again = load_for_resume(DualSMC, tmp_path / "model.zip", _env(1), seed=1)
+    again.learn(1, reset_num_timesteps=False)
+    np.testing.assert_allclose(again.replay_buffer.states[0, 0], resumed.replay_buffer.states[0, 0])  # reproducible
+
+
+def test_a_checkpoint_interrupted_while_writing_keeps_the_previous_files(tmp_path: Path) -> None:
+    model_path, curve_path = tmp_path / "model.bin", tmp_path / "curve.json"
+    save_together([(lambda p: p.write_bytes(b"model 1"), model_path), ("curve 1", curve_path)])
+
+    def killed(path: Path) -> None:
+        path.write_bytes(b"half a mod")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        save_together([(lambda p: p.write_bytes(b"model 2"), model_path), (killed, curve_path)])
+    assert model_path.read_bytes() == b"model 1" and curve_path.read_text() == "curve 1"
+    save_together([(lambda p: p.write_bytes(b"model 2"), model_path), ("curve 2", curve_path)])
+    assert model_path.read_bytes() == b"model 2" and curve_path.read_text() == "curve 2"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["curve.json", "model.bin"]  # no temporary left behind
