@@ -19,6 +19,9 @@ episodes acted stochastically (seeds from ``VALIDATION_SEED_OFFSET``, disjoint f
 curve). The curve is kept in the run folder (a resumed run continues it), written to ``--out`` and plotted beside it
 (PNG). Evaluation time is not training time: the budget counts ``learn`` only. The curve's episodes draw from the
 global RNG, so a run with a curve is reproducible but not the same run as one with ``--curve-episodes 0``.
+With a run folder, the checkpoint with the best validation success so far is kept (``best_model.zip``) and, at the
+end, evaluated on the held-out episodes too (``best_by_validation`` in the JSON), as DualSMC's rows are checkpoints
+chosen by validation.
 """
 
 import argparse
@@ -135,6 +138,9 @@ def main() -> None:
             curve.append(point)
             print(json.dumps(point), flush=True)
             plot_curve(curve, out.with_suffix(".png"), f"{args.algo} on {args.env} (seed {args.seed})")
+            if run_dir and point["success_rate"] >= max(p["success_rate"] for p in curve):
+                model.save(run_dir / "best_model.zip")  # the best by validation success so far, as DualSMC's runs
+                (run_dir / "best_model.json").write_text(json.dumps(point))
         if run_dir:
             state = {"train_seconds": round(train_seconds, 1), "env_steps": int(model.num_timesteps), "resumes": resumes}
             text = json.dumps({**state, "curve": curve})
@@ -166,6 +172,24 @@ def main() -> None:
             k: v for k, v in result.to_dict().items() if k not in ("episode_lengths", "episode_successes")
         }
         print(f"{args.algo}: {result.summary()}")
+    best_point = run_dir / "best_model.json" if run_dir else None
+    if (
+        best_point is not None
+        and best_point.exists()
+        and json.loads(best_point.read_text())["env_steps"] != record["env_steps"]
+    ):
+        # the checkpoint chosen by validation success, on the same held-out episodes (DualSMC's rows are chosen so)
+        best = algo_class.load(run_dir / "best_model.zip", **({"buffer_size": 1} if args.algo == "sac" else {}))
+        best_agent = FrameStackAgent(best, frame_stack) if frame_stack > 1 else best
+        record["best_by_validation"] = {"curve_point": json.loads(best_point.read_text())}
+        for deterministic in (False, True):
+            result = evaluate_pomdp(
+                best_agent, lambda: gym.make(args.env), n_episodes=args.eval_episodes, deterministic=deterministic
+            )
+            record["best_by_validation"]["deterministic" if deterministic else "stochastic"] = {
+                k: v for k, v in result.to_dict().items() if k not in ("episode_lengths", "episode_successes")
+            }
+            print(f"{args.algo}, best checkpoint by validation: {result.summary()}")
     print(f"{args.algo}: {record['env_steps']} env steps in {train_seconds:.0f} s")
     out.write_text(json.dumps(record, indent=1) + "\n")
     print(f"written to {out}")

@@ -17,7 +17,8 @@ episode drawn like the paper's qualitative figure (``*_episode.png``).
 At ``--total-steps`` (or once it has trained ``--budget-seconds`` of wall-clock, counted over resumes and checked
 between chunks) it evaluates on ``--final-episodes`` held-out episodes. ``--change-on-resume`` changes attributes
 of a resumed model once; ``--schedule`` changes them when the run reaches given env steps (the shipped floor agent's
-recipe in one command: docs/results.md, "A narrower policy once learned").
+recipe in one command: docs/results.md, "A narrower policy once learned"). The schedule's changes already due are
+re-applied at every resume, after ``--change-on-resume``: do not give both for the same key.
 """
 
 import argparse
