@@ -82,6 +82,21 @@ def test_acting_runs_while_the_update_is_pending_and_learn_returns_with_every_up
     assert any(not th.equal(a, b) for a, b in zip(model.policy.parameters(), synchronous.policy.parameters(), strict=True))
 
 
+def test_callbacks_at_the_end_of_training_see_every_update_applied(two_threads) -> None:
+    class AtEnd(BaseCallback):
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_training_end(self) -> None:
+            self.pending = self.model._pending_update is not None
+            self.n_updates = self.model._n_updates
+
+    callback = AtEnd()
+    model = tiny_model(learning_starts=20, async_update=True)
+    model.learn(50, callback=callback)
+    assert not callback.pending and callback.n_updates == model._n_updates == 30
+
+
 def test_an_error_in_the_backward_pass_surfaces_from_learn_and_leaves_no_pending_update(monkeypatch) -> None:
     def failing(*args) -> None:
         raise RuntimeError("backward failed on the worker")

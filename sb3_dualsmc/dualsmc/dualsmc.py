@@ -856,6 +856,14 @@ class DualSMC(OffPolicyAlgorithm):
             with th.inference_mode():
                 belief = self.particle_filter.initial_belief(self.n_envs, self.device)
                 self._belief, self._summary = self.particle_filter.update(belief, self._obs_tensor(self._last_obs))
+        callback = result[1]
+        on_training_end = callback.on_training_end
+
+        def finish_update_then_end() -> None:  # SB3 calls it inside learn(): the callbacks see every update applied
+            self._finish_update()
+            on_training_end()
+
+        callback.on_training_end = finish_update_then_end
         return result
 
     def _draw_exploring(self, n_envs: int) -> np.ndarray:
