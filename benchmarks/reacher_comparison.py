@@ -33,6 +33,8 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 ENV_ID = "ModifiedReacher-v0"
 EPISODE_STEPS = 50
+#: How ``predict(deterministic=True)`` seeds its noise (session 19: per filter step), kept with cached held-out returns
+DETERMINISTIC_SEEDING = "filter_steps"
 METHODS = {
     "dualsmc": "DualSMC (adversarial PF)",
     "smcp_full": "SMCP, full observation",
@@ -202,7 +204,13 @@ def held_out_returns(method: str, run_dir: Path, record: dict[str, Any], episode
     number of training episodes it was computed at.
     """
     cached = record.get("held_out")
-    if cached and cached["at_episodes"] == len(record["returns"]) and cached["episodes"] == episodes:
+    # (results cached before session 19 acted deterministically with one seed at every step: recomputed)
+    if (
+        cached
+        and cached["at_episodes"] == len(record["returns"])
+        and cached["episodes"] == episodes
+        and cached.get("deterministic_seed") == DETERMINISTIC_SEEDING
+    ):
         return cached
     import gymnasium as gym
 
@@ -216,7 +224,7 @@ def held_out_returns(method: str, run_dir: Path, record: dict[str, Any], episode
         env = gym.make(ENV_ID)
         return wrapper(env) if wrapper is not None else env
 
-    result = {"at_episodes": len(record["returns"]), "episodes": episodes}
+    result = {"at_episodes": len(record["returns"]), "episodes": episodes, "deterministic_seed": DETERMINISTIC_SEEDING}
     for mode, deterministic in (("stochastic", False), ("deterministic", True)):
         result[mode] = evaluate_pomdp(model, make_env, n_episodes=episodes, deterministic=deterministic).mean_return
     record["held_out"] = result
