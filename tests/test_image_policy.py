@@ -175,3 +175,14 @@ def test_the_image_encoder_has_the_papers_strides() -> None:
     assert encoder.fc[0].in_features == 3 * 3 * 64
     assert ImageEncoder((3, 64, 64), last_stride=1).fc[0].in_features == 5 * 5 * 64  # the light-dark zoo entry's
     assert encoder(th.zeros(2, 3, 64, 64, dtype=th.uint8)).shape == (2, 64)
+
+
+def test_a_checkpoint_from_before_image_last_stride_loads_with_its_stride_1_encoder(tmp_path) -> None:
+    kwargs = {**TINY_IMAGE, "policy_kwargs": {**TINY_IMAGE["policy_kwargs"], "image_last_stride": 1}, "buffer_size": 10}
+    old = DualSMC("MultiInputPolicy", gym.make("LightDark3D-v0"), seed=0, **kwargs)  # 64x64 images: 5x5x64 features
+    del old.policy_kwargs["image_last_stride"]  # saved as the sessions 9-18 code saved it
+    old.save(tmp_path / "old.zip")
+    loaded = DualSMC.load(tmp_path / "old.zip", buffer_size=10)
+    assert loaded.policy_kwargs["image_last_stride"] == 1 and loaded.policy.image_encoder.fc[0].in_features == 5 * 5 * 64
+    obs = gym.make("LightDark3D-v0").reset(seed=0)[0]
+    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], old.predict(obs, deterministic=True)[0])

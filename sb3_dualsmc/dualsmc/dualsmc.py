@@ -1330,6 +1330,15 @@ class DualSMC(OffPolicyAlgorithm):
             groups = optimizer["param_groups"]
             merged = {**groups[0], "params": [i for group in groups for i in group["params"]]}
             params["policy.optimizer"] = {**optimizer, "param_groups": [merged]}
+        encoder = getattr(self.policy, "image_encoder", None)
+        fc_weight = (params.get("policy") or {}).get("image_encoder.fc.0.weight")
+        legacy_stride = encoder is not None and fc_weight is not None and "image_last_stride" not in self.policy_kwargs
+        if legacy_stride and fc_weight.shape[1] != encoder.fc[0].in_features:
+            # Image checkpoints from before image_last_stride (sessions 9-18) had the third convolution at stride 1
+            self.policy_kwargs = {**self.policy_kwargs, "image_last_stride": 1}
+            replay_buffer = self.replay_buffer
+            self._setup_model()
+            self.replay_buffer = replay_buffer
         super().set_parameters(params, exact_match=exact_match, device=device)
         self._parameters_version += 1  # the planner's bf16 copies are stale
 
