@@ -475,7 +475,9 @@ class Proposer(nn.Module):
 class TransitionModel(nn.Module):
     """
     T_ψ(s, a): Gaussian residual dynamics s' = s + μ_ψ(s, a) + σ_ψ(s, a) ε and the reward r_ψ(s, a), one network with
-    2D + 1 outputs (Algorithm 2, line 6: "ŝ_{i+1}, r_i ~ T_ψ(ŝ_i, a_i)").
+    2D + 1 outputs (Algorithm 2, line 6: "ŝ_{i+1}, r_i ~ T_ψ(ŝ_i, a_i)"). The authors' floor code adds the commanded
+    move (s' = s + 0.05 a + μ + σ ε); here the network learns the whole residual, so that no env's dynamics are written
+    into the algorithm.
 
     State components that are constant within an episode (``static_dims``, e.g. a hidden target's position) are
     kept exactly: their residual is zero and noise-free, and they are left out of the likelihood. A learned residual
