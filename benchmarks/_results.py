@@ -212,3 +212,14 @@ def save_together(writers: list[tuple[Any, str | Path]]) -> None:
         staged.append((tmp, path))
     for tmp, path in staged:
         os.replace(tmp, path)
+
+
+def save_checkpoint(
+    model: Any, model_path: str | Path, buffer_path: str | Path, record_text: str, record_path: str | Path
+) -> None:
+    """A training run's checkpoint, written together (:func:`save_together`): the replay buffer (if the model has one),
+    the model, and the run's record (its curve, wall-clock and counters) as text."""
+    writers: list[tuple[Any, str | Path]] = [(model.save, model_path), (record_text, record_path)]
+    if getattr(model, "replay_buffer", None) is not None:
+        writers.insert(0, (model.save_replay_buffer, buffer_path))
+    save_together(writers)

@@ -37,7 +37,7 @@ from _results import (  # benchmarks/_results.py (the script's folder is on sys.
     load_for_resume,
     lock_run_dir,
     plot_curve,
-    save_together,
+    save_checkpoint,
 )
 from stable_baselines3.common.callbacks import BaseCallback
 
@@ -140,14 +140,10 @@ def main() -> None:
             plot_curve(curve, out.with_suffix(".png"), f"{args.algo} on {args.env} (seed {args.seed})")
             if run_dir and point["success_rate"] >= max(p["success_rate"] for p in curve):
                 model.save(run_dir / "best_model.zip")  # the best by validation success so far, as DualSMC's runs
-                (run_dir / "best_model.json").write_text(json.dumps(point))
         if run_dir:
             state = {"train_seconds": round(train_seconds, 1), "env_steps": int(model.num_timesteps), "resumes": resumes}
             text = json.dumps({**state, "curve": curve})
-            writers = [(model.save, run_dir / "model.zip"), (text, progress_path)]
-            if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
-                writers.insert(0, (model.save_replay_buffer, run_dir / "replay_buffer.pkl"))
-            save_together(writers)
+            save_checkpoint(model, run_dir / "model.zip", run_dir / "replay_buffer.pkl", text, progress_path)
             print(json.dumps(state), flush=True)
 
     record: dict[str, Any] = {
@@ -166,30 +162,31 @@ def main() -> None:
         "curve_seed_offset": VALIDATION_SEED_OFFSET,
         "curve": curve,
     }
-    for deterministic in (False, True):
-        result = evaluate_pomdp(agent, lambda: gym.make(args.env), n_episodes=args.eval_episodes, deterministic=deterministic)
-        record["deterministic" if deterministic else "stochastic"] = {
-            k: v for k, v in result.to_dict().items() if k not in ("episode_lengths", "episode_successes")
-        }
-        print(f"{args.algo}: {result.summary()}")
-    best_point = run_dir / "best_model.json" if run_dir else None
-    if (
-        best_point is not None
-        and best_point.exists()
-        and json.loads(best_point.read_text())["env_steps"] != record["env_steps"]
-    ):
+
+    def held_out(agent: Any, name: str) -> dict[str, Any]:
+        """The held-out protocol in both acting modes, per-episode lists left out."""
+        results = {}
+        for deterministic in (False, True):
+            result = evaluate_pomdp(
+                agent, lambda: gym.make(args.env), n_episodes=args.eval_episodes, deterministic=deterministic
+            )
+            results["deterministic" if deterministic else "stochastic"] = {
+                k: v for k, v in result.to_dict().items() if k not in ("episode_lengths", "episode_successes")
+            }
+            print(f"{name}: {result.summary()}")
+        return results
+
+    record.update(held_out(agent, args.algo))
+    # best_model.zip holds the curve's latest point of highest success (saved on ties too)
+    best_point = max(reversed(curve), key=lambda p: p["success_rate"]) if curve else None
+    if run_dir and (run_dir / "best_model.zip").exists() and best_point and best_point["env_steps"] != record["env_steps"]:
         # the checkpoint chosen by validation success, on the same held-out episodes (DualSMC's rows are chosen so)
         best = algo_class.load(run_dir / "best_model.zip", **({"buffer_size": 1} if args.algo == "sac" else {}))
         best_agent = FrameStackAgent(best, frame_stack) if frame_stack > 1 else best
-        record["best_by_validation"] = {"curve_point": json.loads(best_point.read_text())}
-        for deterministic in (False, True):
-            result = evaluate_pomdp(
-                best_agent, lambda: gym.make(args.env), n_episodes=args.eval_episodes, deterministic=deterministic
-            )
-            record["best_by_validation"]["deterministic" if deterministic else "stochastic"] = {
-                k: v for k, v in result.to_dict().items() if k not in ("episode_lengths", "episode_successes")
-            }
-            print(f"{args.algo}, best checkpoint by validation: {result.summary()}")
+        record["best_by_validation"] = {
+            "curve_point": best_point,
+            **held_out(best_agent, f"{args.algo}, best checkpoint by validation"),
+        }
     print(f"{args.algo}: {record['env_steps']} env steps in {train_seconds:.0f} s")
     out.write_text(json.dumps(record, indent=1) + "\n")
     print(f"written to {out}")

@@ -33,7 +33,7 @@ from _results import (  # benchmarks/_results.py (the script's folder is on sys.
     lock_run_dir,
     machine,
     plot_curve,
-    save_together,
+    save_checkpoint,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -189,7 +189,7 @@ def main() -> None:
         if args.keep_checkpoints:
             model.save(run_dir / f"model_{model.num_timesteps}.zip")
         text = json.dumps(record, indent=1)
-        save_together([(model.save_replay_buffer, buffer_path), (model.save, ckpt), (text, curve_path)])
+        save_checkpoint(model, ckpt, buffer_path, text, curve_path)
         out.write_text(text)
         plot_curve(record["curve"], out.with_suffix(".png"), f"DualSMC on {args.env}")
         plot_episode(model, args.env, out.with_name(f"{out.stem}_episode.png"), make_env)

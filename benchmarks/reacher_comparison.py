@@ -150,7 +150,7 @@ def train(method: str, seed: int, args: argparse.Namespace) -> None:
     from stable_baselines3.common.env_util import make_vec_env
 
     run_dir = Path(args.runs_dir) / f"{method}_seed{seed}"
-    from _results import load_for_resume, lock_run_dir, save_together  # benchmarks/_results.py (on sys.path)
+    from _results import load_for_resume, lock_run_dir, save_checkpoint  # benchmarks/_results.py (on sys.path)
 
     lock_run_dir(run_dir)  # makes it; held until the process exits
     ckpt, buffer_path, record_path = run_dir / "model.zip", run_dir / "replay_buffer.pkl", run_dir / "record.json"
@@ -186,11 +186,7 @@ def train(method: str, seed: int, args: argparse.Namespace) -> None:
         start = time.perf_counter()
         model.learn(n * EPISODE_STEPS, reset_num_timesteps=False, callback=Returns())
         record["train_seconds"] = round(record["train_seconds"] + time.perf_counter() - start, 1)
-        text = json.dumps(record)
-        writers = [(model.save, ckpt), (text, record_path)]
-        if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
-            writers.insert(0, (model.save_replay_buffer, buffer_path))
-        save_together(writers)
+        save_checkpoint(model, ckpt, buffer_path, json.dumps(record), record_path)
         recent = record["returns"][-WINDOW:]
         print(
             f"{method} seed {seed}: {len(record['returns'])} episodes, last {len(recent)}: {np.mean(recent):.2f}", flush=True

@@ -96,6 +96,17 @@ def test_callbacks_at_the_end_of_training_see_every_update_applied(two_threads) 
     model.learn(50, callback=callback)
     assert not callback.pending and callback.n_updates == model._n_updates == 30
 
+    class StopAt40(AtEnd):  # a callback that stops training early: the update pending then is applied too
+        def _on_step(self) -> bool:
+            return self.num_timesteps < 40
+
+    callback = StopAt40()
+    model = tiny_model(learning_starts=20, async_update=True)
+    model.learn(50, callback=callback)
+    assert not callback.pending and callback.n_updates == model._n_updates == 19
+    model.learn(10, callback=callback, reset_num_timesteps=False)  # the same callback again
+    assert not callback.pending and callback.n_updates == model._n_updates
+
 
 def test_an_error_in_the_backward_pass_surfaces_from_learn_and_leaves_no_pending_update(monkeypatch) -> None:
     def failing(*args) -> None:

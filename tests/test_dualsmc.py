@@ -542,7 +542,7 @@ def test_n_step_windows_stop_where_a_resumed_run_resets_the_episodes(tmp_path) -
     resumed.learn(10, reset_num_timesteps=False)  # the env restarts: a new episode from transition 30 on
     buffer = resumed.replay_buffer
     assert buffer.pos == 40 and not buffer.dones[:40].any()
-    _, last, discounts = buffer._n_step_returns(np.array([27, 28, 29, 30]), np.zeros(4, dtype=int), None)
+    _, last, discounts, _ = buffer._n_step_returns(np.array([27, 28, 29, 30]), np.zeros(4, dtype=int), None)
     # windows from 28 and 29 end at 29, the cut episode's last transition, bootstrapping from its next state
     np.testing.assert_array_equal(last, [29, 29, 29, 32])
     np.testing.assert_allclose(discounts.squeeze(-1), [0.729, 0.81, 0.9, 0.729], rtol=1e-6)

@@ -142,23 +142,27 @@ class _BeliefFields:
         if self.pos == 0 and not self.full:
             return
         last = (self.pos - 1) % self.buffer_size
-        self.timeouts[last] = np.logical_or(self.timeouts[last], np.logical_not(self.dones[last]))
+        self.timeouts[last] = self._ending_windows(last)
+
+    def _ending_windows(self, index: int) -> np.ndarray:
+        """``timeouts[index]`` with every non-terminal transition there marked as a truncation (n-step windows end)."""
+        return np.logical_or(self.timeouts[index], np.logical_not(self.dones[index]))
 
     def _observation_batch(self, store: Any, batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None) -> Any:
         raise NotImplementedError
 
     def _n_step_returns(
         self, batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """
         The n-step return r_t + γ r_{t+1} + … + γ^{k−1} r_{t+k−1} of each sampled transition, cut at the first
         termination or truncation (k ≤ n), as SB3's ``NStepReplayBuffer``; returns it (B, 1), the index of its last
-        transition (B,) and the bootstrap discount γ^k (B, 1).
+        transition (B,), the bootstrap discount γ^k (B, 1) and the one-step reward r_t (B, 1).
         """
         # the newest transition ends every window, so no window runs into older data that pos is about to overwrite
         last_valid = self.pos - 1
         saved = self.timeouts[last_valid].copy()
-        self.timeouts[last_valid] = np.logical_or(saved, np.logical_not(self.dones[last_valid]))
+        self.timeouts[last_valid] = self._ending_windows(last_valid)
         try:
             indices = (batch_inds[:, None] + np.arange(self.n_steps)[None]) % self.buffer_size  # (B, n)
             ends = np.logical_or(self.dones[indices, env_indices[:, None]], self.timeouts[indices, env_indices[:, None]])
@@ -169,11 +173,11 @@ class _BeliefFields:
         rewards = self._normalize_reward(self.rewards[indices, env_indices[:, None]], env)
         discounts = self.gamma ** np.arange(self.n_steps, dtype=np.float32)[None]
         returns = (rewards * discounts * mask).sum(axis=1, keepdims=True)
-        return returns, (batch_inds + end) % self.buffer_size, self.gamma ** (end + 1.0).reshape(-1, 1)
+        return returns, (batch_inds + end) % self.buffer_size, self.gamma ** (end + 1.0).reshape(-1, 1), rewards[:, :1]
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> BeliefReplayBufferSamples:  # type: ignore[override]
         env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
-        rewards, last, discounts = self._n_step_returns(batch_inds, env_indices, env)  # n = 1: r_t, t, γ
+        rewards, last, discounts, step_rewards = self._n_step_returns(batch_inds, env_indices, env)  # n = 1: r_t, t, γ
         dones = self.dones[last, env_indices] * (1 - self.timeouts[last, env_indices])
         return BeliefReplayBufferSamples(
             self._observation_batch(self.observations, batch_inds, env_indices, env),
@@ -186,9 +190,7 @@ class _BeliefFields:
                 for name in BELIEF_FIELDS
             ),
             self.to_torch(discounts.astype(np.float32)),
-            self.to_torch(
-                self._normalize_reward(self.rewards[batch_inds, env_indices], env).reshape(-1, 1).astype(np.float32)
-            ),
+            self.to_torch(step_rewards.astype(np.float32)),
             self.to_torch(self.next_states[batch_inds, env_indices]),
         )
 

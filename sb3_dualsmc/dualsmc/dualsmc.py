@@ -856,15 +856,13 @@ class DualSMC(OffPolicyAlgorithm):
             with th.inference_mode():
                 belief = self.particle_filter.initial_belief(self.n_envs, self.device)
                 self._belief, self._summary = self.particle_filter.update(belief, self._obs_tensor(self._last_obs))
-        callback = result[1]
-        on_training_end = callback.on_training_end
-
-        def finish_update_then_end() -> None:  # SB3 calls it inside learn(): the callbacks see every update applied
-            self._finish_update()
-            on_training_end()
-
-        callback.on_training_end = finish_update_then_end
         return result
+
+    def collect_rollouts(self, *args: Any, **kwargs: Any) -> Any:
+        rollout = super().collect_rollouts(*args, **kwargs)
+        if not rollout.continue_training:
+            self._finish_update()  # a callback stopped training: learn() ends (on_training_end) with every update applied
+        return rollout
 
     def _draw_exploring(self, n_envs: int) -> np.ndarray:
         """Draw, for ``n_envs`` new episodes, which are exploration episodes (probability ``exploration_episodes``)."""
@@ -1177,6 +1175,9 @@ class DualSMC(OffPolicyAlgorithm):
                 assert pool is not None
                 future = pool.submit(_backward_losses, losses, self._split_threads())
                 self._pending_update = _PendingUpdate(future, optimizers, logs)
+                if self.num_timesteps >= self._total_timesteps:
+                    # learn()'s last update: no env step is left to overlap, and on_training_end must see it applied
+                    self._finish_update()
                 return
             if per_thread is not None and len(terms) > 1:
                 threads = th.get_num_threads()
@@ -1286,9 +1287,11 @@ class DualSMC(OffPolicyAlgorithm):
             belief = None if state is None else self._belief_from_state(state, n_envs)
             starts = None if episode_start is None else np.asarray(episode_start, dtype=bool).reshape(n_envs)
             generator = None
-            if deterministic:
-                steps = np.zeros(n_envs, dtype=np.int64) if belief is None else belief.steps.cpu().numpy()
-                generator = deterministic_generator(np.where(starts, 0, steps) if starts is not None else steps, self.device)
+            if deterministic:  # seeded by the filter steps the belief starts from (validated above: state[-1])
+                steps = np.zeros(n_envs, dtype=np.int64) if state is None else np.asarray(state[-1], dtype=np.int64)
+                if starts is not None:
+                    steps = np.where(starts, 0, steps)
+                generator = deterministic_generator(steps, self.device)
             if belief is None:
                 belief = self.particle_filter.initial_belief(n_envs, self.device, generator)
             elif starts is not None:
@@ -1336,9 +1339,7 @@ class DualSMC(OffPolicyAlgorithm):
         if legacy_stride and fc_weight.shape[1] != encoder.fc[0].in_features:
             # Image checkpoints from before image_last_stride (sessions 9-18) had the third convolution at stride 1
             self.policy_kwargs = {**self.policy_kwargs, "image_last_stride": 1}
-            replay_buffer = self.replay_buffer
-            self._setup_model()
-            self.replay_buffer = replay_buffer
+            self._setup_model()  # (keeps the replay buffer it has)
         super().set_parameters(params, exact_match=exact_match, device=device)
         self._parameters_version += 1  # the planner's bf16 copies are stale
 
@@ -1377,8 +1378,7 @@ class DualSMC(OffPolicyAlgorithm):
                 reset_num_timesteps=reset_num_timesteps,
                 progress_bar=progress_bar,
             )
-            self._finish_update()  # the model that learn() returns has every update applied
-            return self
+            return self  # with every update applied (the last train() of learn and an early stop finish the pending one)
         finally:
             self._discard_update()  # after an error: the pending update is dropped
             th.set_num_threads(self._thread_budget)
