@@ -23,6 +23,9 @@ class InlineExecutor:
             future.set_exception(error)
         return future
 
+    def shutdown(self, wait: bool = True) -> None:
+        pass
+
 
 class Record(BaseCallback):
     """Per env step (after env.step, before the transition is stored): pending update?, updates applied, threads."""
@@ -152,6 +155,31 @@ def test_changing_hyperparameters_during_learn_applies_the_pending_update_first(
     model.learn(40, callback=callback)
     assert callback.applied == 1 and not callback.pending_after
     assert model.tau == 0.01 and model._n_updates == 20
+
+
+@pytest.mark.parametrize("lever", ["async_update", "parallel_update"])
+def test_learn_ends_the_update_worker_thread_it_started(two_threads, lever) -> None:
+    """The worker thread that runs half of each update lives while learn() runs and is joined when it returns, so a
+    process that trains many models (a sweep, the tests) does not keep one idle thread per model."""
+    import threading
+
+    def workers() -> int:
+        return sum(thread.name.startswith("dualsmc-update") for thread in threading.enumerate())
+
+    before = workers()
+    seen = []
+
+    class Count(BaseCallback):
+        def _on_step(self) -> bool:
+            seen.append(workers())
+            return True
+
+    model = tiny_model(learning_starts=10, seed=1, **{lever: True})
+    model.learn(20, callback=Count())
+    assert max(seen) == before + 1  # the worker ran during learn
+    assert workers() == before and model._update_pool is None
+    model.learn(10, reset_num_timesteps=False)  # and a later learn starts a fresh one
+    assert model._n_updates == 20
 
 
 def test_async_update_must_be_a_bool() -> None:

@@ -1381,5 +1381,12 @@ class DualSMC(OffPolicyAlgorithm):
             return self  # with every update applied (the last train() of learn and an early stop finish the pending one)
         finally:
             self._discard_update()  # after an error: the pending update is dropped
+            self._shutdown_update_pool()
             th.set_num_threads(self._thread_budget)
             self._thread_budget = None
+
+    def _shutdown_update_pool(self) -> None:
+        """End the update's worker thread (``parallel_update``, ``async_update``); the next update starts a new one."""
+        pool, self._update_pool = self._update_pool, None
+        if pool is not None:
+            pool.shutdown(wait=True)
