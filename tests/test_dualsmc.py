@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.callbacks import EvalCallback
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
@@ -389,12 +389,18 @@ def test_the_parallel_update_is_the_same_update_as_on_one_thread() -> None:
     threads = th.get_num_threads()
     th.set_num_threads(1)  # the same kernels in both modes, so that the comparison can be exact
     try:
-        models = []
+        models, pools = [], []
+
+        class Pool(BaseCallback):  # whether the update ran on a worker thread (learn ends it when it returns)
+            def _on_step(self) -> bool:
+                pools.append((self.model.parallel_update, self.model._update_pool is not None))
+                return True
+
         for parallel in (False, True):
             model = tiny_model(learning_starts=30, parallel_update=parallel, seed=3)
-            model.learn(60)
+            model.learn(60, callback=Pool())
             models.append(model)
-        assert models[1]._update_pool is not None and models[0]._update_pool is None
+        assert (True, True) in pools and (False, True) not in pools
         for serial, parallel in zip(models[0].policy.parameters(), models[1].policy.parameters(), strict=True):
             assert th.equal(serial, parallel)
         assert (
@@ -406,8 +412,6 @@ def test_the_parallel_update_is_the_same_update_as_on_one_thread() -> None:
 
 
 def test_learn_shares_the_torch_threads_out_with_the_parallel_update_and_restores_them() -> None:
-    from stable_baselines3.common.callbacks import BaseCallback
-
     seen: list[int] = []
 
     class Threads(BaseCallback):
