@@ -43,8 +43,8 @@ def run_child(threads: int, policy: str | None, steps: int, timeout: float) -> d
     if policy is not None:
         env["OMP_WAIT_POLICY"] = policy
     code = CHILD.format(bench=str(Path(__file__).parent), threads=threads, steps=steps)
+    command = [sys.executable, "-c", code]
     try:
-        command = [sys.executable, "-c", code]
         out = subprocess.run(command, env=env, capture_output=True, text=True, timeout=timeout, check=True)
     except subprocess.TimeoutExpired:
         return {"result": f"did not finish in {timeout:.0f} s"}
@@ -72,8 +72,7 @@ def main() -> None:
         finally:
             if busy is not None:
                 busy.kill()
-    results.update(run_stamp(0))
-    del results["threads"]  # the parent's; each key names its child's
+    results.update({k: v for k, v in run_stamp(0).items() if k != "threads"})  # each key names its child's threads
     write_labelled(results, args.label, args.out)
 
 

@@ -1,5 +1,6 @@
 """``async_update``: the last gradient update of each ``train`` call overlaps the next env step on a worker thread."""
 
+import threading
 from concurrent.futures import Future
 
 import numpy as np
@@ -161,7 +162,6 @@ def test_changing_hyperparameters_during_learn_applies_the_pending_update_first(
 def test_learn_ends_the_update_worker_thread_it_started(two_threads, lever) -> None:
     """The worker thread that runs half of each update lives while learn() runs and is joined when it returns, so a
     process that trains many models (a sweep, the tests) does not keep one idle thread per model."""
-    import threading
 
     def workers() -> int:
         return sum(thread.name.startswith("dualsmc-update") for thread in threading.enumerate())
