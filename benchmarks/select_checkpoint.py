@@ -3,10 +3,13 @@ Choose among saved checkpoints on validation episodes (seeds disjoint from the 1
 the chosen one's held-out figures are not inflated by the choice.
 
     python benchmarks/select_checkpoint.py --models RUN/model_100000.zip RUN/model_105000.zip ... [--episodes 200]
-        [--mode stochastic] [--planner-entropy-coef auto|FLOAT] [--out benchmarks/results/floor_selection.json]
+        [--mode stochastic] [--planner-entropy-coef auto|FLOAT] [--set JSON] [--seed-offset N]
+        [--out benchmarks/results/floor_selection.json]
 
 Prints, per checkpoint, validation success, mean steps of the successes and false-target rate, and names the best:
-the highest success, ties broken by fewer steps.
+the highest success, ties broken by fewer steps. ``--set '{"resample_jitter": 0.46}'`` acts with other settable
+hyperparameters (``DualSMC.SETTABLE_HYPERPARAMETERS``) than the checkpoints' own, through ``set_hyperparameters``:
+an evaluation-time probe of a setting on trained models.
 """
 
 import argparse
@@ -28,8 +31,15 @@ def main() -> None:
         default=None,
         help="act with this weight of -log pi in the planner instead of the model's own (\"auto\": the critic's alpha)",
     )
+    parser.add_argument("--set", default=None, help="JSON object of hyperparameters to act with (set_hyperparameters)")
+    parser.add_argument(
+        "--seed-offset", type=int, default=None, help="seed of the first episode (default: the validation seeds)"
+    )
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "floor_selection.json"))
     args = parser.parse_args()
+    overrides = json.loads(args.set) if args.set else {}
+    if not isinstance(overrides, dict):
+        parser.error(f"--set must be a JSON object, got {args.set!r}")
 
     import torch as th
 
@@ -37,18 +47,21 @@ def main() -> None:
     from sb3_dualsmc import DualSMC
     from sb3_dualsmc.common.evaluation import VALIDATION_SEED_OFFSET, evaluate_pomdp
 
+    seed_offset = VALIDATION_SEED_OFFSET if args.seed_offset is None else args.seed_offset
     rows = []
     for path in args.models:
         model = DualSMC.load(path, device="cpu")
         if args.planner_entropy_coef is not None:
             coef = args.planner_entropy_coef
             model.set_hyperparameters(planner_entropy_coef=coef if coef == "auto" else float(coef))
+        if overrides:
+            model.set_hyperparameters(**overrides)
         result = evaluate_pomdp(
             model,
             args.env,
             n_episodes=args.episodes,
             deterministic=args.mode == "deterministic",
-            seed_offset=VALIDATION_SEED_OFFSET,
+            seed_offset=seed_offset,
         )
         row = {
             "model": path,
@@ -66,9 +79,11 @@ def main() -> None:
         )
     best = max(rows, key=lambda r: (r["success_rate"], -r["mean_steps"]))
     print(f"best on {args.episodes} validation episodes ({args.mode}): {best['model']}")
-    record = {"env": args.env, "episodes": args.episodes, "mode": args.mode, "seed_offset": VALIDATION_SEED_OFFSET}
+    record = {"env": args.env, "episodes": args.episodes, "mode": args.mode, "seed_offset": seed_offset}
     if args.planner_entropy_coef is not None:
         record["planner_entropy_coef"] = args.planner_entropy_coef
+    if overrides:
+        record["set"] = overrides
     Path(args.out).write_text(json.dumps({**record, "checkpoints": rows, "best": best["model"]}, indent=1))
 
 

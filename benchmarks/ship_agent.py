@@ -51,6 +51,9 @@ def main() -> None:
     # only hyperparameters (older runs also recorded derived attributes, e.g. target_entropy_value)
     for changed in changes.values():
         config.update({k: v for k, v in changed.items() if k in DualSMC.SETTABLE_HYPERPARAMETERS})
+    # the config holds the agent's final hyperparameters: the schedule that led there is applied, not kept
+    config.pop("callback", None)
+    config["n_timesteps"] = float(model.num_timesteps)
     (run_dir / args.env / "config.yml").write_text(yaml.dump(dict(sorted(config.items()))))
     lines = [
         f"# DualSMC on {args.env}",
@@ -60,7 +63,7 @@ def main() -> None:
     if args.results:
         lines.append(f"Hyperparameters: `{json.dumps(record['hyperparameters'])}`, seed {record['seed']}.")
         for steps, changed in changes.items():
-            lines.append(f"Changed on resume at {steps} env steps: `{json.dumps(changed)}`.")
+            lines.append(f"Changed at {steps} env steps: `{json.dumps(changed)}`.")
         final = record.get("final")
         if final:
             for mode in ("stochastic", "deterministic"):

@@ -935,8 +935,11 @@ def check_configs(config_dir: str | Path = CONFIG_DIR, tiny: bool = True) -> lis
     """
     Build every entry of every ``<algo>.yml`` in ``config_dir`` and check that the constructor took every key (an
     unknown key raises ``TypeError``; a scalar key must then be the model's attribute of that name, unless
-    overridden), and that each file has an entry for every registered POMDP domain.
+    overridden), that the entry's ``callback`` builds and initialises on the model (as the zoo's ``train`` builds it),
+    and that each file has an entry for every registered POMDP domain.
     """
+    from rl_zoo3.utils import get_callback_list
+
     algos = register()
     report = []
     for path in sorted(Path(config_dir).glob("*.yml")):
@@ -965,6 +968,10 @@ def check_configs(config_dir: str | Path = CONFIG_DIR, tiny: bool = True) -> lis
                         mismatched.append(f"{key}: file {value!r}, model {actual!r}")
                 if mismatched:
                     raise ValueError("the model does not hold the file's values: " + "; ".join(mismatched))
+                callbacks = get_callback_list({"callback": entry["callback"]}) if "callback" in entry else []
+                for callback in callbacks:
+                    callback.init_callback(model)
+                row["callbacks"] = [type(callback).__name__ for callback in callbacks]
                 row["model"] = type(model).__name__
                 row["ok"] = True
                 if model.env is not None:

@@ -106,3 +106,11 @@ def test_the_schedule_refuses_bad_steps_and_models_without_set_hyperparameters()
     sac = SAC("MlpPolicy", "Pendulum-v1", learning_starts=10, buffer_size=100)
     with pytest.raises(TypeError, match="set_hyperparameters"):
         sac.learn(5, callback=HyperparameterSchedule({0: {"tau": 0.01}}))
+
+
+def test_the_schedule_names_an_unsettable_change_when_training_starts_not_at_its_step() -> None:
+    model = tiny_model()
+    schedule = HyperparameterSchedule({0: {"tau": 0.01}, 1_000_000: {"n_particles": 10, "tua": 0.1}})
+    with pytest.raises(ValueError, match=r"1000000 env steps sets \['n_particles', 'tua'\]"):
+        model.learn(20, callback=schedule)
+    assert model.num_timesteps == 0 and model.tau != 0.01  # refused before any step or change

@@ -211,6 +211,39 @@ def test_every_zoo_configs_entry_builds(tmp_path: Path) -> None:
     failed = run("check-configs", "--conf-dir", str(bad), check=False)
     assert failed.returncode == 1 and "n_particle" in failed.stdout and "FAIL" in failed.stdout
 
+    # so does a schedule that sets a name the model cannot change (found before training, not at its step)
+    (bad / "dualsmc.yml").write_text(
+        yaml.safe_dump({ENV_ID: {**entry, "callback": [{SCHEDULE: {"schedule": {90000: {"n_particles": 10}}}}]}})
+    )
+    failed = run("check-configs", "--conf-dir", str(bad), check=False)
+    assert failed.returncode == 1 and "n_particles" in failed.stdout and "90000 env steps" in failed.stdout
+
+
+SCHEDULE = "sb3_dualsmc.common.callbacks.HyperparameterSchedule"
+
+
+def test_the_floor_entry_holds_the_shipped_agents_recipe_and_the_package_copy_is_the_same() -> None:
+    """The floor entry trains the shipped agent's recipe: its schedule of proposer, negatives and entropy target."""
+    for path in zoo.CONFIG_DIR.glob("*.yml"):  # the package's copy (installed) and the repository's top-level one agree
+        assert path.read_text() == (REPO / "zoo_configs" / path.name).read_text(), path.name
+    entry = yaml.safe_load((zoo.CONFIG_DIR / "dualsmc.yml").read_text())[ENV_ID]
+    assert entry["callback"] == [
+        {
+            SCHEDULE: {
+                "schedule": {
+                    90_000: {"proposer_loss": "density"},
+                    180_000: {"discriminator_uniform_negatives": 16},
+                    210_000: {"target_entropy": "auto"},
+                }
+            }
+        }
+    ]
+    assert entry["n_timesteps"] == 250_000 and entry["target_entropy"] == 0.0 and "proposer_loss" not in entry
+    shipped = yaml.safe_load((zoo.TRAINED_AGENTS_DIR / "dualsmc" / f"{ENV_ID}_1" / ENV_ID / "config.yml").read_text())
+    # the shipped agent's config is the entry with the schedule's changes applied
+    assert shipped["proposer_loss"] == "density" and shipped["discriminator_uniform_negatives"] == 16
+    assert shipped["target_entropy"] == "auto"
+
 
 # --- errors ---------------------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize(

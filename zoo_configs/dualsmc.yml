@@ -4,10 +4,11 @@
 # Source: the paper's Table "Training hyper-parameters" (REFERENCE.md section 1); gamma, tau, buffer size and the
 # proposer share come from the authors' released code, where the paper is silent.
 
-# Column A: floor positioning. The paper trains for 10,000 episodes of at most 200 steps; n_timesteps = 1e6 is an
-# upper bound of that budget (episodes shorten to ~30 steps once the task is solved).
+# Column A: floor positioning. The paper trains for 10,000 episodes of at most 200 steps; this entry's recipe (the
+# schedule at its end) was measured from scratch to 250,000 steps (2,515 episodes): 100.0 % / 25.1 steps on 1,000
+# held-out episodes, the shipped agent (docs/results.md, "The recipe from scratch on the fixed code").
 FloorPositioning-v0:
-  n_timesteps: !!float 1e6
+  n_timesteps: !!float 2.5e5
   policy: "MlpPolicy"
   learning_rate: !!float 1e-3
   batch_size: 64
@@ -39,13 +40,16 @@ FloorPositioning-v0:
   n_steps: 3
   # - a wider policy (target entropy 0 instead of -|A| = -2), so the planner's 30 proposals differ enough for Q to choose.
   target_entropy: 0.0
-  # Once both floors are learned the wide policy makes the planner wander, and the paper's -2 pays (97.6 % / 29.3 steps
-  # on 1,000 held-out episodes: docs/results.md, "A narrower policy once learned"). The shipped agent's whole recipe as
-  # a schedule (measured in resumed parts of one run, not yet from scratch in one go), to add to this entry:
-  # callback:
-  #   - sb3_dualsmc.common.callbacks.HyperparameterSchedule:
-  #       schedule: {90000: {proposer_loss: density}, 180000: {discriminator_uniform_negatives: 16},
-  #                  210000: {target_entropy: auto}}
+  # Once both floors are learned the wide policy makes the planner wander, and the paper's -2 pays (docs/results.md,
+  # "A narrower policy once learned"). The recipe's later changes, on a schedule of env steps: the DPF-style density
+  # proposer from 90k (the adversarial one mode-collapses onto one floor where the floors look alike), uniform
+  # reference negatives for Z from 180k, the paper's target entropy -|A| = -2 from 210k. Measured from scratch in one
+  # command (benchmarks/floor_positioning.py --schedule, seed 1): 100.0 % / 25.1 steps stochastic, 99.7 % / 24.8
+  # deterministic on 1,000 held-out episodes at 250k.
+  callback:
+    - sb3_dualsmc.common.callbacks.HyperparameterSchedule:
+        schedule: {90000: {proposer_loss: density}, 180000: {discriminator_uniform_negatives: 16},
+                   210000: {target_entropy: auto}}
   # An unbiased subsample of 16 + 16 of the K + K negatives in Z's loss (speed: docs/results.md, "Speed").
   discriminator_negatives: 16
 

@@ -40,6 +40,15 @@ class HyperparameterSchedule(BaseCallback):
     def _init_callback(self) -> None:
         if not hasattr(self.model, "set_hyperparameters"):
             raise TypeError(f"HyperparameterSchedule needs a model with set_hyperparameters (DualSMC), got {type(self.model)}")
+        # a misspelt or unsettable name fails when training starts, not hours later at its step
+        settable = set(getattr(self.model, "SETTABLE_HYPERPARAMETERS", ()))
+        for step, changes in self.schedule.items():
+            unknown = sorted(set(changes) - settable)
+            if unknown:
+                raise ValueError(
+                    f"The schedule's change at {step} env steps sets {unknown}, which {type(self.model).__name__} cannot "
+                    f"change on a built model; settable: {sorted(settable)}"
+                )
 
     def _on_training_start(self) -> None:
         self._apply_due()

@@ -9,7 +9,7 @@ learning_rate: 0.001
 learning_starts: 5000
 n_particles: 100
 n_steps: 3
-n_timesteps: 1000000.0
+n_timesteps: 250000.0
 n_trajectories: 30
 noise_std: 0.5
 noise_type: ornstein-uhlenbeck
