@@ -35,10 +35,21 @@ def demo(argv: list[str]) -> int:
     parser.add_argument(
         "--figure", default="logs/demo_episode.png", help="where to draw a held-out episode of the shipped agent"
     )
+    parser.add_argument(
+        "--num-threads",
+        type=int,
+        default=1,
+        help="torch threads (-1: torch's default). One env at these sizes runs as fast on one thread as on two, and far "
+        "faster beside another busy process (docs/results.md, 'Speed')",
+    )
     args = parser.parse_args(argv)
 
     import numpy as np
+    import torch as th
     from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
+
+    if args.num_threads > 0:
+        th.set_num_threads(args.num_threads)
 
     from sb3_dualsmc import DualSMC
     from sb3_dualsmc.common.evaluation import HELD_OUT_SEED_OFFSET, evaluate_pomdp
@@ -53,7 +64,7 @@ def demo(argv: list[str]) -> int:
     train_time = time.perf_counter() - start
     print(
         f"trained DualSMC on {args.env} for {args.timesteps} steps in {train_time:.1f} s "
-        f"({args.timesteps / train_time:.1f} env steps/s)"
+        f"({args.timesteps / train_time:.1f} env steps/s, {th.get_num_threads()} torch thread(s))"
     )
 
     result = evaluate_pomdp(model, args.env, n_episodes=args.episodes)

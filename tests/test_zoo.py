@@ -398,6 +398,18 @@ def test_the_best_model_is_the_best_by_success_rate_then_reward(tmp_path: Path) 
     assert [row["eval/success_steps"] for row in rows] == ["5.0", "", "4.0", "6.0"]
 
 
+def test_the_demo_trains_and_evaluates_on_one_torch_thread_by_default() -> None:
+    # without OMP_NUM_THREADS torch would take every core; the demo asks for one unless told otherwise
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    command = [sys.executable, "-m", "sb3_dualsmc", "demo", "--timesteps", "40", "--episodes", "2", "--shipped-episodes", "0"]
+    demo = subprocess.run(command, cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
+    assert demo.returncode == 0, demo.stderr[-3000:]
+    trained = r"trained DualSMC on FloorPositioning-v0 for 40 steps in [0-9.]+ s \([0-9.]+ env steps/s, 1 torch thread"
+    assert re.search(trained, demo.stdout), demo.stdout
+    assert "evaluation over 2 held-out episodes: success rate" in demo.stdout
+    assert "shipped agent" not in demo.stdout  # --shipped-episodes 0 skips it
+
+
 def test_the_console_script_lists_the_commands() -> None:
     script = shutil.which("sb3-dualsmc", path=str(Path(sys.executable).parent))
     assert script is not None, "the package was installed without its console script (pip install -e .)"
