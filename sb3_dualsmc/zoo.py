@@ -545,8 +545,10 @@ def config_entry(algo: str, env_id: str, config_dir: str | Path = CONFIG_DIR) ->
 def constructor_kwargs(entry: dict[str, Any], n_actions: int) -> dict[str, Any]:
     """
     An entry's keys as the algorithm's constructor takes them, preprocessed as the zoo does: a ``policy_kwargs``
-    string (``"dict(...)"``) evaluated, ``noise_type`` / ``noise_std`` turned into SB3's ``action_noise``. The
-    zoo's other own keys (``n_timesteps``, ``policy``, ``n_envs``, ``frame_stack``) are the caller's to remove first.
+    string (``"dict(...)"``) evaluated, ``noise_type`` / ``noise_std`` turned into SB3's ``action_noise``, and
+    ``callback`` left out (the zoo's ``train`` builds it; a script that builds the model itself passes its callbacks to
+    ``learn``, e.g. ``benchmarks/floor_positioning.py --schedule``). The zoo's other own keys (``n_timesteps``,
+    ``policy``, ``n_envs``, ``frame_stack``) are the caller's to remove first.
 
     :param entry: the entry (not modified)
     :param n_actions: size of the action, for the noise
@@ -554,6 +556,7 @@ def constructor_kwargs(entry: dict[str, Any], n_actions: int) -> dict[str, Any]:
     from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
     kwargs = dict(entry)
+    kwargs.pop("callback", None)
     if isinstance(kwargs.get("policy_kwargs"), str):
         kwargs["policy_kwargs"] = eval(kwargs["policy_kwargs"])  # the zoo's own format
     noise_type, noise_std = kwargs.pop("noise_type", None), kwargs.pop("noise_std", None)
