@@ -40,6 +40,9 @@ def main() -> None:
     overrides = json.loads(args.set) if args.set else {}
     if not isinstance(overrides, dict):
         parser.error(f"--set must be a JSON object, got {args.set!r}")
+    if args.planner_entropy_coef is not None:  # a shorthand for --set '{"planner_entropy_coef": ...}'
+        coef = args.planner_entropy_coef
+        overrides = {"planner_entropy_coef": coef if coef == "auto" else float(coef), **overrides}
 
     import torch as th
 
@@ -51,9 +54,6 @@ def main() -> None:
     rows = []
     for path in args.models:
         model = DualSMC.load(path, device="cpu")
-        if args.planner_entropy_coef is not None:
-            coef = args.planner_entropy_coef
-            model.set_hyperparameters(planner_entropy_coef=coef if coef == "auto" else float(coef))
         if overrides:
             model.set_hyperparameters(**overrides)
         result = evaluate_pomdp(
