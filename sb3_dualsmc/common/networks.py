@@ -88,30 +88,108 @@ class SplitInputMLP(nn.Module):
         return self.rest(self.first_a(a).unsqueeze(1) + self.first_b(b))
 
 
-def reduced_precision_copy(module: nn.Module, dtype: th.dtype = th.bfloat16) -> nn.Module:
+#: Below this many input or output features, :func:`template_matmul` multiplies and sums instead of a matrix product
+SMALL_MATMUL_DIM = 16
+
+
+def template_matmul(x: th.Tensor, weight: th.Tensor) -> th.Tensor:
+    """
+    x @ weight for x (B, rows, in) and weight (B, in, out), in the forms that compile best on CPU: a batched matrix
+    product (inductor's C++ GEMM template) where both sizes are large, and a broadcast multiply summed over ``in``
+    where one is at most :data:`SMALL_MATMUL_DIM` (a state's few features in, a Q-value or a mean and log-std out),
+    which inductor fuses into one loop where the template would spend ~20 µs per call on a product of 90 × 4 × 256.
+    With few outputs the sum runs along ``in``, vectorised where ``weight.mT`` is contiguous (store it (B, out, in)).
+    """
+    n_in, n_out = weight.shape[-2:]
+    if n_out <= SMALL_MATMUL_DIM:  # summed along the contiguous ``in`` (vectorised)
+        return (x.unsqueeze(-2) * weight.mT.unsqueeze(-3)).sum(-1)
+    if n_in <= SMALL_MATMUL_DIM:  # a few rank-one terms, vectorised along ``out``
+        return (x.unsqueeze(-1) * weight.unsqueeze(-3)).sum(-2)
+    return th.bmm(x, weight)
+
+
+class BatchedMatmulLinear(nn.Module):
+    """
+    A frozen copy of an ``nn.Linear`` computed as one batched matrix product, x (1, rows, in) @ W (1, in, out) + b,
+    with the weight held transposed in ``dtype``: the form that inductor's C++ GEMM template (its AMX bfloat16
+    micro-kernels) compiles for a weight that is an input of the graph. For ``linear``/``addmm`` that template needs
+    the weight as a frozen constant, which a planner whose networks train between plans cannot give it.
+
+    :param layer: the layer copied (refresh with :meth:`load_layer`)
+    :param dtype: the dtype of the weight, the bias and the computation
+    :param output: an output layer: computes in float32 with autocast off (see :class:`OutputLinear`)
+    """
+
+    def __init__(self, layer: nn.Linear, dtype: th.dtype, output: bool = False) -> None:
+        super().__init__()
+        self.in_features, self.out_features, self.output = layer.in_features, layer.out_features, output
+        dtype = th.float32 if output else dtype
+        # (1, out, in) where the output is narrow: template_matmul then sums along contiguous memory
+        self.narrow = layer.out_features <= SMALL_MATMUL_DIM
+        shape = (1, layer.out_features, layer.in_features) if self.narrow else (1, layer.in_features, layer.out_features)
+        self.weight = nn.Parameter(th.empty(shape, dtype=dtype), requires_grad=False)
+        self.bias = None
+        if layer.bias is not None:
+            self.bias = nn.Parameter(th.empty(layer.out_features, dtype=dtype), requires_grad=False)
+        self.load_layer(layer)
+
+    def load_layer(self, layer: nn.Linear) -> None:
+        """Copy ``layer``'s parameters in, converting their dtype."""
+        with th.inference_mode(False), th.no_grad():
+            self.weight.copy_(layer.weight.detach().unsqueeze(0) if self.narrow else layer.weight.detach().T.unsqueeze(0))
+            if self.bias is not None:
+                self.bias.copy_(layer.bias.detach())
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        with th.autocast(x.device.type, enabled=False):
+            lead = x.shape[:-1]
+            weight = self.weight.mT if self.narrow else self.weight  # (1, in, out)
+            y = template_matmul(x.reshape(1, -1, self.in_features).to(weight.dtype), weight)
+            if self.bias is not None:
+                y = y + self.bias
+            return y.reshape(*lead, self.out_features)
+
+
+def reduced_precision_copy(module: nn.Module, dtype: th.dtype = th.bfloat16, batched_matmul: bool = False) -> nn.Module:
     """
     A frozen copy of ``module`` whose hidden layers hold ``dtype`` weights (every ``nn.Linear`` but the float32
     :class:`OutputLinear`, and every layer of a :class:`TwinCritic` but its last), for use inside a ``dtype`` autocast
     region: autocast then has no weight to cast at each call, which is most of its cost at small batches. Refresh it
     from the float32 module with :func:`refresh_copy` after the module's weights change. Made outside inference mode
     (also when called inside it), so that it can be refreshed anywhere.
+
+    :param module: the network copied
+    :param dtype: the dtype of the hidden layers
+    :param batched_matmul: make every linear layer, the output layers included (in float32), a
+        :class:`BatchedMatmulLinear`, and the critic's layers ``bmm`` plus bias: every matrix product of the copy is
+        then one that inductor's C++ GEMM template compiles (``compile_planner="max-autotune"``)
     """
     with th.inference_mode(False):
         clone = copy.deepcopy(module).requires_grad_(False)
-        for sub in clone.modules():
-            if isinstance(sub, nn.Linear) and not isinstance(sub, OutputLinear):
-                sub.to(dtype)
-            elif isinstance(sub, TwinCritic):
+        for sub in list(clone.modules()):
+            if isinstance(sub, TwinCritic):
                 for param in [*sub.weights[:-1], *sub.biases[:-1]]:
                     param.data = param.data.to(dtype)
+                sub.separate_bias = sub.separate_bias or batched_matmul
+            for name, child in sub.named_children():
+                if batched_matmul and isinstance(child, nn.Linear):
+                    setattr(sub, name, BatchedMatmulLinear(child, dtype, output=isinstance(child, OutputLinear)))
+                elif isinstance(child, nn.Linear) and not isinstance(child, OutputLinear):
+                    child.to(dtype)
+        if isinstance(clone, nn.Linear):  # a bare layer: no parent module to hold a replacement
+            clone.to(th.float32 if isinstance(clone, OutputLinear) else dtype)
     return clone
 
 
 def refresh_copy(clone: nn.Module, module: nn.Module) -> None:
     """Copy ``module``'s parameters into ``clone`` (from :func:`reduced_precision_copy`), converting their dtype."""
     with th.inference_mode(False), th.no_grad():
-        for target, source in zip(clone.parameters(), module.parameters(), strict=True):
-            target.copy_(source)
+        for target, source in zip(clone.modules(), module.modules(), strict=True):
+            if isinstance(target, BatchedMatmulLinear):
+                target.load_layer(source)
+                continue
+            for t, s in zip(target.parameters(recurse=False), source.parameters(recurse=False), strict=True):
+                t.copy_(s)
 
 
 def frozen_call(module: nn.Module, *args: th.Tensor) -> th.Tensor:
@@ -566,6 +644,9 @@ class TwinCritic(nn.Module):
                 b[i, 0] = layer.bias.detach()
             self.weights.append(nn.Parameter(w))
             self.biases.append(nn.Parameter(b))
+        #: compute each layer as ``bmm`` plus bias instead of one ``baddbmm`` (the form inductor's C++ GEMM template
+        #: compiles; set on the planner's copies for ``compile_planner="max-autotune"``)
+        self.separate_bias = False
 
     def forward(self, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """
@@ -580,10 +661,10 @@ class TwinCritic(nn.Module):
         n_layers = len(self.weights)
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             if i < n_layers - 1:
-                x = th.relu(th.baddbmm(b, x, w))
+                x = th.relu(template_matmul(x.to(w.dtype), w) + b) if self.separate_bias else th.relu(th.baddbmm(b, x, w))
             else:  # the output layer in float32, also under reduced-precision autocast (see OutputLinear)
                 with th.autocast(x.device.type, enabled=False):
-                    x = th.baddbmm(b, x.float(), w)
+                    x = template_matmul(x.float(), w) + b if self.separate_bias else th.baddbmm(b, x.float(), w)
         return x.reshape(self.n_critics, *lead)
 
     def min_q(self, states: th.Tensor, actions: th.Tensor, frozen: bool = False) -> th.Tensor:

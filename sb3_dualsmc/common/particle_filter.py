@@ -140,6 +140,10 @@ class ParticleFilter:
         paper's filter. Without it a component that T keeps fixed (a static target) is never rejuvenated: the cloud
         can only shrink onto the prior's draws nearest the truth. Musso et al.'s optimal Gaussian-kernel bandwidth
         is h = (4 / (d + 2))^(1 / (d + 4)) · K^(−1 / (d + 4)) for d hidden components (0.46 for d = 2, K = 100)
+    :param compile: run the weight update (:meth:`update`: Z's LSTM step on o_t, Z's head on the K particles, the
+        normalisation, the mean and the top-M) through ``torch.compile``, so that its ~80 small ops run as fused
+        kernels; the same float32 arithmetic, so the same belief up to float rounding. The update draws nothing, so
+        every mode uses it (the prediction and the resampling, which draw, stay eager)
     """
 
     def __init__(
@@ -157,6 +161,7 @@ class ParticleFilter:
         proposer_decay: float = 1.0,
         observed_dims: Sequence[tuple[int, int]] = (),
         resample_jitter: float = 0.0,
+        compile: bool = False,
     ) -> None:
         if n_particles < 1:
             raise ValueError(f"n_particles (K) must be >= 1, got {n_particles}")
@@ -194,6 +199,9 @@ class ParticleFilter:
         self.n_proposed = round(proposer_fraction * n_particles) if proposer is not None else 0
         self.top_m = top_m
         self.resample_scheme = rs.SCHEMES[resampling]
+        self.compile = bool(compile)
+        # the weight update (lines 4-6), compiled where asked (it draws nothing, so every mode may use it)
+        self._compiled_update = th.compile(self._update, dynamic=False) if self.compile else None
 
     # --- beliefs ---------------------------------------------------------------------------------------------
     def initial_belief(self, n_envs: int, device: th.device, generator: th.Generator | None = None) -> Belief:
@@ -249,6 +257,14 @@ class ParticleFilter:
         :param belief: the belief whose particles were predicted to time t
         :param obs: o_t, shape (E, obs_dim), or a dict of (E, ...) tensors
         """
+        if self._compiled_update is None:
+            return self._update(belief, obs)
+        # Z's LSTM step reads an nn.LSTM's parameters (not its forward), which dynamo traces only with allow_rnn
+        with th._dynamo.config.patch(allow_rnn=True):
+            return self._compiled_update(belief, obs)
+
+    def _update(self, belief: Belief, obs: th.Tensor) -> tuple[Belief, BeliefSummary]:
+        """:meth:`update`, eager (what ``compile`` compiles)."""
         # an image encoder that Z shares with P runs once per observation: kept for the resampling of the same o_t
         image_feature = self.observation_model.image_feature(obs) if isinstance(obs, dict) else None
         self._image_feature = (obs, image_feature) if image_feature is not None else None

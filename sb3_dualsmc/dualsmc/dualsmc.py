@@ -47,6 +47,23 @@ DETERMINISTIC_SEED = 0
 PLANNER_MIXED_PRECISION_MIN_ROWS = 256
 
 
+#: ``torch.compile`` options of ``compile_planner="max-autotune"``: random ops keep eager kernels on the global RNG
+#: (``fallback_random``, so the draws are eager's), and every matrix product goes through inductor's C++ GEMM template
+#: (AMX micro-kernels for bfloat16): one choice each, so nothing is timed to choose between kernels (the kernels, and
+#: a seeded run, are the same in every process); the wrapper that calls the kernels is C++ too
+_GEMM_TEMPLATE_OPTIONS: dict[str, Any] = {
+    "fallback_random": True,
+    "max_autotune": True,
+    "max_autotune_gemm_backends": "CPP",
+    "cpp_wrapper": True,
+}
+
+
+def _sample_next_states(transition: nn.Module, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    """s' ~ T(s, a) on the global RNG (what ``compile_filter`` compiles for the filter's prediction)."""
+    return transition.sample(states, actions)[0]
+
+
 def _where(mask: th.Tensor, a: Any, b: Any) -> Any:
     """Row-wise select between two beliefs (or summaries, or tensors): ``a`` where ``mask`` (E,) is True."""
     if isinstance(a, th.Tensor):
@@ -239,6 +256,20 @@ class DualSMC(OffPolicyAlgorithm):
         so the draws, and the actions up to float rounding, are the eager planner's. The first plan of each batch
         shape and intra-op thread count compiles (seconds to a minute); a plan with a private generator
         (``deterministic=True``) or recorded trajectories (``record_plans``) runs eagerly. Needs a C++ compiler on CPU.
+        ``"max-autotune"``: on a CPU with bfloat16 matrix products (``mixed_precision`` on: AMX), also every matrix
+        product of the plan through inductor's C++ GEMM template (AMX micro-kernels), on frozen copies of π, T and Q
+        whose hidden layers hold bfloat16 weights and whose every layer is a batched product
+        (:func:`sb3_dualsmc.common.networks.reduced_precision_copy`), at any batch size: one env at the paper's floor
+        sizes, one thread, 6.5-10 → 2.1-2.5 ms per plan (docs/results.md, "Speed"). The bf16 hidden layers make the
+        plan's arithmetic differ from float32 by bf16 rounding (the noise drawn is the same), so its learning curve was
+        checked by a run of its own. The first compile takes about a minute (later processes reuse inductor's cache);
+        without bf16 (``mixed_precision`` off, or not on a CPU) it is the same as True
+    :param compile_filter: run the filter's weight update (Algorithm 1, lines 4-6: Z's LSTM step, Z on the K
+        particles, the normalisation, mean and top-M) through ``torch.compile``, in float32 (the same belief up to
+        float rounding; every mode uses it, as it draws nothing); and, with ``compile_planner="max-autotune"``, its
+        prediction s' ~ T(s, a) (line 13) on the planner's bfloat16 copy of T through the same C++ GEMM template,
+        where it draws from the global RNG. One env at the paper's floor sizes: 0.8-0.9 → 0.66-0.74 ms per update,
+        0.55-0.8 → 0.31-0.38 ms per prediction
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
     :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π (eq. 3).
@@ -317,7 +348,8 @@ class DualSMC(OffPolicyAlgorithm):
         parallel_update: bool | str = "auto",
         async_update: bool = False,
         tune_allocator: bool | str = "auto",
-        compile_planner: bool = False,
+        compile_planner: bool | str = False,
+        compile_filter: bool = False,
         full_observation: bool = False,
         planner_entropy_coef: str | float = "auto",
         ent_coef: str | float = "auto",
@@ -385,6 +417,7 @@ class DualSMC(OffPolicyAlgorithm):
         self.async_update = async_update
         self.tune_allocator = tune_allocator
         self.compile_planner = compile_planner
+        self.compile_filter = compile_filter
         self._update_pool: ThreadPoolExecutor | None = None
         self._pending_update: _PendingUpdate | None = None
         self._thread_budget: int | None = None  # the caller's torch threads, while learn() runs
@@ -409,9 +442,9 @@ class DualSMC(OffPolicyAlgorithm):
         self._last_states: np.ndarray | None = None
         #: Per env: whether its current training episode is an exploration episode (see ``exploration_episodes``)
         self._exploring: np.ndarray | None = None
-        # bfloat16 copies of π, T and Q for the planner's large batches (see _planner_networks)
-        self._planner_copies: tuple[nn.Module, ...] | None = None
-        self._planner_copies_version: tuple[int, int] | None = None
+        # copies of π, T and Q for the planner, by kind, and the parameters' version they hold (see _planner_networks)
+        self._planner_copies: dict[str, tuple[nn.Module, ...]] = {}
+        self._planner_copies_version: dict[str, tuple[int, int]] = {}
         # self.planner.plan through torch.compile (see compile_planner); made on first use, dropped with the planner
         self._compiled_plan: Callable[..., PlanResult] | None = None
         self._parameters_version = 0
@@ -502,8 +535,10 @@ class DualSMC(OffPolicyAlgorithm):
             raise ValueError(f"async_update must be True or False, got {self.async_update!r}")
         if self.tune_allocator not in (True, False, "auto"):
             raise ValueError(f"tune_allocator must be True, False or 'auto', got {self.tune_allocator!r}")
-        if not isinstance(self.compile_planner, bool | np.bool_):
-            raise ValueError(f"compile_planner must be True or False, got {self.compile_planner!r}")
+        if not (isinstance(self.compile_planner, bool | np.bool_) or self.compile_planner == "max-autotune"):
+            raise ValueError(f"compile_planner must be True, False or 'max-autotune', got {self.compile_planner!r}")
+        if not isinstance(self.compile_filter, bool | np.bool_):
+            raise ValueError(f"compile_filter must be True or False, got {self.compile_filter!r}")
         if not 0.0 <= float(self.exploration_episodes) <= 1.0:
             raise ValueError(f"exploration_episodes is a probability in [0, 1], got {self.exploration_episodes!r}")
         if not 0.0 <= float(self.proposer_fraction) <= 1.0:
@@ -608,7 +643,7 @@ class DualSMC(OffPolicyAlgorithm):
             self.particle_filter = ParticleFilter(
                 observation_model=model,
                 proposer=self.policy.proposer,
-                transition=lambda s, a, g: self.policy.transition_model.sample(s, a, g)[0],
+                transition=self._filter_transition,
                 prior=PriorSampler(self.initial_state_space if self.initial_state_space is not None else self.state_space),
                 n_particles=self.n_particles,
                 resample_every=self.resample_every,
@@ -619,9 +654,11 @@ class DualSMC(OffPolicyAlgorithm):
                 proposer_decay=self.proposer_decay,
                 resample_jitter=self.resample_jitter,
                 observed_dims=self.observed_state_dims,
+                compile=bool(self.compile_filter),
             )
         self.planner = SMCPlanner(self.n_trajectories, self.planning_horizon, self.planner_resample_every, self.resampling)
         self._compiled_plan = None  # compiled for the planner just replaced
+        self._compiled_transition = None  # and the filter's prediction
 
     #: Hyperparameters that :meth:`set_hyperparameters` may change on a trained model: the ones that neither shape a
     #: network nor a stored transition (the replay buffer holds K particles and the top-M per transition).
@@ -650,6 +687,7 @@ class DualSMC(OffPolicyAlgorithm):
         "async_update",
         "tune_allocator",
         "compile_planner",
+        "compile_filter",
     )
 
     def set_hyperparameters(self, **changes: Any) -> None:
@@ -716,23 +754,29 @@ class DualSMC(OffPolicyAlgorithm):
             self.ent_coef_tensor = th.tensor(float(self.ent_coef), device=self.device)
 
     # --- the networks as the filter and the planner see them ---------------------------------------------------
-    def _planner_networks(self, reduced_precision: bool) -> tuple[nn.Module, nn.Module, nn.Module]:
+    def _planner_networks(
+        self, reduced_precision: bool, batched_matmul: bool = False
+    ) -> tuple[nn.Module, nn.Module, nn.Module]:
         """
-        π, T and Q as the planner calls them: the policy's own float32 networks, or (``reduced_precision``) frozen copies
-        whose hidden layers hold bfloat16 weights, refreshed from the float32 weights whenever a gradient update or a
-        load has changed them since the last plan (one conversion per update instead of one per layer call).
+        π, T and Q as the planner calls them: the policy's own float32 networks, or frozen copies, refreshed from the
+        float32 weights whenever a gradient update or a load has changed them since the last plan (one conversion per
+        update instead of one per layer call): ``reduced_precision``, hidden layers holding bfloat16 weights;
+        ``batched_matmul``, every layer a batched matrix product (the form inductor's C++ GEMM template compiles).
         """
         nets = (self.policy.actor, self.policy.transition_model, self.policy.critic)
-        if not reduced_precision:
+        if not (reduced_precision or batched_matmul):
             return nets
+        kind = f"{'bf16' if reduced_precision else 'fp32'}{'_bmm' if batched_matmul else ''}"
         version = (self._n_updates, self._parameters_version)
-        if self._planner_copies is None:
-            self._planner_copies = tuple(reduced_precision_copy(net, th.bfloat16) for net in nets)
-        elif self._planner_copies_version != version:
-            for clone, net in zip(self._planner_copies, nets, strict=True):
+        dtype = th.bfloat16 if reduced_precision else th.float32
+        copies = self._planner_copies.get(kind)
+        if copies is None:
+            copies = self._planner_copies[kind] = tuple(reduced_precision_copy(net, dtype, batched_matmul) for net in nets)
+        elif self._planner_copies_version.get(kind) != version:
+            for clone, net in zip(copies, nets, strict=True):
                 refresh_copy(clone, net)
-        self._planner_copies_version = version
-        return self._planner_copies
+        self._planner_copies_version[kind] = version
+        return copies
 
     def _belief_input(self, mean: th.Tensor, top_states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """What π and the planner see of a belief: the mean and the top-M particles (DualSMC), or, for the SMCP
@@ -749,10 +793,37 @@ class DualSMC(OffPolicyAlgorithm):
         n_envs, top_m = summary.top_states.shape[:2]
         rows = n_envs * self.n_trajectories * top_m * (top_m if self.planner_type == "pi_smcp" else 1)
         use_bf16 = self._autocast_dtype is not None and rows >= PLANNER_MIXED_PRECISION_MIN_ROWS
-        actor, transition, critic = self._planner_networks(use_bf16)
+        template = self._uses_gemm_template(generator, record)
+        if template:  # the C++ GEMM template's AMX kernels pay at every batch size (docs/results.md, "Speed")
+            use_bf16 = True
+        actor, transition, critic = self._planner_networks(use_bf16, batched_matmul=template)
         # no gradient ever flows through a plan (predict and learn call it in inference mode already)
         with th.no_grad(), th.autocast(self.device.type, dtype=self._autocast_dtype or th.float32, enabled=use_bf16):
             return self._plan_batch(summary, deterministic, generator, record, actor, transition, critic)
+
+    def _uses_gemm_template(self, generator: th.Generator | None, record: bool) -> bool:
+        """Whether a plan runs compiled with inductor's C++ GEMM template on bfloat16 copies (``compile_planner``)."""
+        return (
+            self.compile_planner == "max-autotune"
+            and self.device.type == "cpu"
+            and self._autocast_dtype is not None
+            and generator is None
+            and not record
+        )
+
+    def _filter_transition(self, states: th.Tensor, actions: th.Tensor, generator: th.Generator | None) -> th.Tensor:
+        """
+        The filter's prediction s' ~ T_ψ(s, a) (Algorithm 1, line 13). With ``compile_filter`` and the planner's C++
+        GEMM template (``compile_planner="max-autotune"``), compiled in the same way on the planner's bfloat16 copy of
+        T where it draws from the global RNG; otherwise T itself, eager.
+        """
+        if not (self.compile_filter and self._uses_gemm_template(generator, record=False)):
+            return self.policy.transition_model.sample(states, actions, generator)[0]
+        if self._compiled_transition is None:
+            self._compiled_transition = th.compile(_sample_next_states, dynamic=False, options=_GEMM_TEMPLATE_OPTIONS)
+        transition = self._planner_networks(True, batched_matmul=True)[1]
+        with th.no_grad(), th.autocast(self.device.type, dtype=th.bfloat16):
+            return self._compiled_transition(transition, states, actions)
 
     def _plan_function(self, generator: th.Generator | None, record: bool) -> Callable[..., PlanResult]:
         """The planner's ``plan``, compiled (``compile_planner``) where it draws from the global RNG and records nothing."""
@@ -760,7 +831,8 @@ class DualSMC(OffPolicyAlgorithm):
             return self.planner.plan
         if self._compiled_plan is None:
             # fallback_random: random ops run eager PyTorch's kernels on the global RNG, so the draws are eager's
-            self._compiled_plan = th.compile(self.planner.plan, dynamic=False, options={"fallback_random": True})
+            options = _GEMM_TEMPLATE_OPTIONS if self._uses_gemm_template(generator, record) else {"fallback_random": True}
+            self._compiled_plan = th.compile(self.planner.plan, dynamic=False, options=options)
         return self._compiled_plan
 
     def _plan_batch(
@@ -1316,7 +1388,7 @@ class DualSMC(OffPolicyAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "_planner_copies"]
         acting += ["_planner_copies_version", "last_plan", "last_summary", "last_belief_mean", "_update_pool"]
-        acting += ["_thread_budget", "_pending_update", "_compiled_plan"]
+        acting += ["_thread_budget", "_pending_update", "_compiled_plan", "_compiled_transition"]
         return [*super()._excluded_save_params(), *acting]
 
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
