@@ -42,7 +42,9 @@ def main() -> None:
     if not hasattr(model, args.attribute):
         raise SystemExit(f"DualSMC has no attribute {args.attribute!r}")
     model.learning_starts = 0
-    model.learn(10 * args.n_envs, reset_num_timesteps=False)  # warm-up
+    for value in values:  # warm-up under every setting (a compiled planner compiles here, untimed)
+        setattr(model, args.attribute, value)
+        model.learn(10 * args.n_envs, reset_num_timesteps=False)
     rounds: dict[str, list[float]] = {json.dumps(v): [] for v in values}
     for _ in range(args.rounds):
         for value in values:

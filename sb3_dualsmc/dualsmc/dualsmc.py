@@ -447,6 +447,9 @@ class DualSMC(OffPolicyAlgorithm):
         self._planner_copies_version: dict[str, tuple[int, int]] = {}
         # self.planner.plan through torch.compile (see compile_planner); made on first use, dropped with the planner
         self._compiled_plan: Callable[..., PlanResult] | None = None
+        # every compiled plan made for this planner, by whether it uses the C++ GEMM template (an attribute set
+        # between calls to learn, as benchmarks/speed_interleaved.py does, then switches without recompiling)
+        self._compiled_plans: dict[bool, Callable[..., PlanResult]] = {}
         self._parameters_version = 0
         self._exploration_rng = np.random.default_rng(seed)
         if self.env is not None and _init_setup_model:  # (``load`` restores them from the saved data instead)
@@ -657,7 +660,7 @@ class DualSMC(OffPolicyAlgorithm):
                 compile=bool(self.compile_filter),
             )
         self.planner = SMCPlanner(self.n_trajectories, self.planning_horizon, self.planner_resample_every, self.resampling)
-        self._compiled_plan = None  # compiled for the planner just replaced
+        self._compiled_plan, self._compiled_plans = None, {}  # compiled for the planner just replaced
         self._compiled_transition = None  # and the filter's prediction
 
     #: Hyperparameters that :meth:`set_hyperparameters` may change on a trained model: the ones that neither shape a
@@ -829,10 +832,12 @@ class DualSMC(OffPolicyAlgorithm):
         """The planner's ``plan``, compiled (``compile_planner``) where it draws from the global RNG and records nothing."""
         if not self.compile_planner or generator is not None or record:
             return self.planner.plan
-        if self._compiled_plan is None:
+        template = self._uses_gemm_template(generator, record)
+        if template not in self._compiled_plans:
             # fallback_random: random ops run eager PyTorch's kernels on the global RNG, so the draws are eager's
-            options = _GEMM_TEMPLATE_OPTIONS if self._uses_gemm_template(generator, record) else {"fallback_random": True}
-            self._compiled_plan = th.compile(self.planner.plan, dynamic=False, options=options)
+            options = _GEMM_TEMPLATE_OPTIONS if template else {"fallback_random": True}
+            self._compiled_plans[template] = th.compile(self.planner.plan, dynamic=False, options=options)
+        self._compiled_plan = self._compiled_plans[template]
         return self._compiled_plan
 
     def _plan_batch(
@@ -1388,7 +1393,7 @@ class DualSMC(OffPolicyAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "_planner_copies"]
         acting += ["_planner_copies_version", "last_plan", "last_summary", "last_belief_mean", "_update_pool"]
-        acting += ["_thread_budget", "_pending_update", "_compiled_plan", "_compiled_transition"]
+        acting += ["_thread_budget", "_pending_update", "_compiled_plan", "_compiled_plans", "_compiled_transition"]
         return [*super()._excluded_save_params(), *acting]
 
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
