@@ -260,7 +260,7 @@ class DualSMC(OffPolicyAlgorithm):
         product of the plan through inductor's C++ GEMM template (AMX micro-kernels), on frozen copies of π, T and Q
         whose hidden layers hold bfloat16 weights and whose every layer is a batched product
         (:func:`sb3_dualsmc.common.networks.reduced_precision_copy`), at any batch size: one env at the paper's floor
-        sizes, one thread, 6.5-10 → 2.1-2.5 ms per plan (docs/results.md, "Speed"). The bf16 hidden layers make the
+        sizes, one thread, quiet: 7.7 → 2.2 ms per plan (docs/results.md, "Speed", session 22). The bf16 hidden layers make the
         plan's arithmetic differ from float32 by bf16 rounding (the noise drawn is the same), so its learning curve was
         checked by a run of its own. The first compile takes about a minute (later processes reuse inductor's cache);
         without bf16 (``mixed_precision`` off, or not on a CPU) it is the same as True
@@ -268,8 +268,9 @@ class DualSMC(OffPolicyAlgorithm):
         particles, the normalisation, mean and top-M) through ``torch.compile``, in float32 (the same belief up to
         float rounding; every mode uses it, as it draws nothing); and, with ``compile_planner="max-autotune"``, its
         prediction s' ~ T(s, a) (line 13) on the planner's bfloat16 copy of T through the same C++ GEMM template,
-        where it draws from the global RNG. One env at the paper's floor sizes: 0.8-0.9 → 0.66-0.74 ms per update,
-        0.55-0.8 → 0.31-0.38 ms per prediction
+        where it draws from the global RNG. One env at the paper's floor sizes, one thread: 0.78 → 0.57 ms per
+        update, 0.55-0.80 → 0.31-0.38 ms per prediction; with both options one env acts in 3.4-3.6 ms (9.0 with
+        ``compile_planner=True`` alone)
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
     :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π (eq. 3).
