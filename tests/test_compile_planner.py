@@ -136,8 +136,7 @@ def test_batched_matmul_copies_compute_the_networks_and_follow_their_updates() -
         assert not th.allclose(old, want)
 
 
-@pytest.fixture(scope="module")
-def template_model() -> DualSMC:
+def template_run() -> DualSMC:
     """80 seeded env steps (60 planned, 60 updates) with the planner and the filter's prediction on the template."""
     model = tiny_model(
         learning_starts=20,
@@ -149,6 +148,11 @@ def template_model() -> DualSMC:
     )
     model.learn(80)
     return model
+
+
+@pytest.fixture(scope="module")
+def template_model() -> DualSMC:
+    return template_run()
 
 
 def test_max_autotune_plans_on_refreshed_bf16_copies_through_the_template(template_model) -> None:
@@ -198,15 +202,7 @@ def _plan_kwargs(model: DualSMC) -> dict:
 
 def test_a_seeded_max_autotune_run_is_reproduced(template_model) -> None:
     """The template's kernels are chosen without timing them, so the same seed gives the same run."""
-    again = tiny_model(
-        learning_starts=20,
-        seed=3,
-        policy_kwargs=WIDE,
-        mixed_precision=True,
-        compile_planner="max-autotune",
-        compile_filter=True,
-    )
-    again.learn(80)
+    again = template_run()
     n = template_model.replay_buffer.size()
     np.testing.assert_array_equal(again.replay_buffer.actions[:n], template_model.replay_buffer.actions[:n])
     np.testing.assert_array_equal(parameters(again), parameters(template_model))
