@@ -264,13 +264,14 @@ class DualSMC(OffPolicyAlgorithm):
         plan's arithmetic differ from float32 by bf16 rounding (the noise drawn is the same), so its learning curve was
         checked by a run of its own. The first compile takes about a minute (later processes reuse inductor's cache);
         without bf16 (``mixed_precision`` off, or not on a CPU) it is the same as True
-    :param compile_filter: run the filter's weight update (Algorithm 1, lines 4-6: Z's LSTM step, Z on the K
+    :param compile_filter: run the particle filter's weight update (Algorithm 1, lines 4-6: Z's LSTM step, Z on the K
         particles, the normalisation, mean and top-M) through ``torch.compile``, in float32 (the same belief up to
         float rounding; every mode uses it, as it draws nothing); and, with ``compile_planner="max-autotune"``, its
         prediction s' ~ T(s, a) (line 13) on the planner's bfloat16 copy of T through the same C++ GEMM template,
         where it draws from the global RNG. One env at the paper's floor sizes, one thread: 0.78 → 0.57 ms per
         update, 0.55-0.80 → 0.31-0.38 ms per prediction; with both options one env acts in 3.4-3.6 ms (9.0 with
-        ``compile_planner=True`` alone)
+        ``compile_planner=True`` alone). Without a particle filter (``full_observation``, ``filter_type="lstm"``) it
+        does nothing
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
     :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π (eq. 3).
