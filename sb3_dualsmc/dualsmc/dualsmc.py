@@ -264,8 +264,8 @@ class DualSMC(OffPolicyAlgorithm):
         plan's arithmetic differ from float32 by bf16 rounding (the noise drawn is the same), so its learning curve was
         checked by runs of its own (two seeds to 90k: within seed noise of the eager recipe). The first compile takes about a minute (later processes reuse inductor's cache);
         without bf16 (``mixed_precision`` off, or not on a CPU) it is the same as True
-    :param compile_filter: run the particle filter's weight update (Algorithm 1, lines 4-6: Z's LSTM step, Z on the K
-        particles, the normalisation, mean and top-M) through ``torch.compile``, in float32 (the same belief up to
+    :param compile_filter: run the particle filter's weight update (Algorithm 1, lines 4-6: Z's LSTM step, Z on the
+        K particles, the normalisation, mean and top-M) through ``torch.compile``, in float32 (the same belief up to
         float rounding; every mode uses it, as it draws nothing); and, with ``compile_planner="max-autotune"``, its
         prediction s' ~ T(s, a) (line 13) on the planner's bfloat16 copy of T through the same C++ GEMM template,
         where it draws from the global RNG. One env at the paper's floor sizes, one thread: 0.78 → 0.57 ms per
