@@ -260,9 +260,10 @@ class DualSMC(OffPolicyAlgorithm):
         product of the plan through inductor's C++ GEMM template (AMX micro-kernels), on frozen copies of π, T and Q
         whose hidden layers hold bfloat16 weights and whose every layer is a batched product
         (:func:`sb3_dualsmc.common.networks.reduced_precision_copy`), at any batch size: one env at the paper's floor
-        sizes, one thread, quiet: 7.7 → 2.2 ms per plan (docs/results.md, "Speed", session 22). The bf16 hidden layers make the
-        plan's arithmetic differ from float32 by bf16 rounding (the noise drawn is the same), so its learning curve was
-        checked by runs of its own (two seeds to 90k: within seed noise of the eager recipe). The first compile takes about a minute (later processes reuse inductor's cache);
+        sizes, one thread, quiet: 7.7 → 2.2 ms per plan (docs/results.md, "Speed", session 22). The bf16 hidden
+        layers make the plan's arithmetic differ from float32 by bf16 rounding (the noise drawn is the same), so its
+        learning curve was checked by runs of its own (two seeds to 90k: within seed noise of the eager recipe). The
+        first compile takes about a minute (later processes reuse inductor's cache);
         without bf16 (``mixed_precision`` off, or not on a CPU) it is the same as True
     :param compile_filter: run the particle filter's weight update (Algorithm 1, lines 4-6: Z's LSTM step, Z on the
         K particles, the normalisation, mean and top-M) through ``torch.compile``, in float32 (the same belief up to
