@@ -122,7 +122,7 @@ class BatchedMatmulLinear(nn.Module):
 
     def __init__(self, layer: nn.Linear, dtype: th.dtype, output: bool = False) -> None:
         super().__init__()
-        self.in_features, self.out_features, self.output = layer.in_features, layer.out_features, output
+        self.in_features, self.out_features = layer.in_features, layer.out_features
         dtype = th.float32 if output else dtype
         # (1, out, in) where the output is narrow: template_matmul then sums along contiguous memory
         self.narrow = layer.out_features <= SMALL_MATMUL_DIM
@@ -166,18 +166,18 @@ def reduced_precision_copy(module: nn.Module, dtype: th.dtype = th.bfloat16, bat
     """
     with th.inference_mode(False):
         clone = copy.deepcopy(module).requires_grad_(False)
-        for sub in list(clone.modules()):
-            if isinstance(sub, TwinCritic):
+        for sub in clone.modules():
+            if isinstance(sub, nn.Linear) and not isinstance(sub, OutputLinear):
+                sub.to(dtype)
+            elif isinstance(sub, TwinCritic):
                 for param in [*sub.weights[:-1], *sub.biases[:-1]]:
                     param.data = param.data.to(dtype)
                 sub.separate_bias = sub.separate_bias or batched_matmul
-            for name, child in sub.named_children():
-                if batched_matmul and isinstance(child, nn.Linear):
-                    setattr(sub, name, BatchedMatmulLinear(child, dtype, output=isinstance(child, OutputLinear)))
-                elif isinstance(child, nn.Linear) and not isinstance(child, OutputLinear):
-                    child.to(dtype)
-        if isinstance(clone, nn.Linear):  # a bare layer: no parent module to hold a replacement
-            clone.to(th.float32 if isinstance(clone, OutputLinear) else dtype)
+        if batched_matmul:
+            for sub in list(clone.modules()):
+                for name, child in sub.named_children():
+                    if isinstance(child, nn.Linear):
+                        setattr(sub, name, BatchedMatmulLinear(child, dtype, output=isinstance(child, OutputLinear)))
     return clone
 
 

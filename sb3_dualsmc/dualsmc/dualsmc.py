@@ -449,10 +449,9 @@ class DualSMC(OffPolicyAlgorithm):
         # copies of π, T and Q for the planner, by kind, and the parameters' version they hold (see _planner_networks)
         self._planner_copies: dict[str, tuple[nn.Module, ...]] = {}
         self._planner_copies_version: dict[str, tuple[int, int]] = {}
-        # self.planner.plan through torch.compile (see compile_planner); made on first use, dropped with the planner
-        self._compiled_plan: Callable[..., PlanResult] | None = None
-        # every compiled plan made for this planner, by whether it uses the C++ GEMM template (an attribute set
-        # between calls to learn, as benchmarks/speed_interleaved.py does, then switches without recompiling)
+        # self.planner.plan through torch.compile (see compile_planner), by whether it uses the C++ GEMM template; made
+        # on first use, dropped with the planner (an attribute switched between calls to learn, as
+        # benchmarks/speed_interleaved.py does, then finds its own without recompiling)
         self._compiled_plans: dict[bool, Callable[..., PlanResult]] = {}
         self._parameters_version = 0
         self._exploration_rng = np.random.default_rng(seed)
@@ -664,7 +663,7 @@ class DualSMC(OffPolicyAlgorithm):
                 compile=bool(self.compile_filter),
             )
         self.planner = SMCPlanner(self.n_trajectories, self.planning_horizon, self.planner_resample_every, self.resampling)
-        self._compiled_plan, self._compiled_plans = None, {}  # compiled for the planner just replaced
+        self._compiled_plans = {}  # compiled for the planner just replaced
         self._compiled_transition = None  # and the filter's prediction
 
     #: Hyperparameters that :meth:`set_hyperparameters` may change on a trained model: the ones that neither shape a
@@ -799,10 +798,9 @@ class DualSMC(OffPolicyAlgorithm):
         # Hidden layers in bfloat16 when the batch is large enough for AMX to pay (several envs); outputs stay float32
         n_envs, top_m = summary.top_states.shape[:2]
         rows = n_envs * self.n_trajectories * top_m * (top_m if self.planner_type == "pi_smcp" else 1)
-        use_bf16 = self._autocast_dtype is not None and rows >= PLANNER_MIXED_PRECISION_MIN_ROWS
         template = self._uses_gemm_template(generator, record)
-        if template:  # the C++ GEMM template's AMX kernels pay at every batch size (docs/results.md, "Speed")
-            use_bf16 = True
+        # the C++ GEMM template's AMX kernels pay at every batch size (docs/results.md, "Speed")
+        use_bf16 = template or (self._autocast_dtype is not None and rows >= PLANNER_MIXED_PRECISION_MIN_ROWS)
         actor, transition, critic = self._planner_networks(use_bf16, batched_matmul=template)
         # no gradient ever flows through a plan (predict and learn call it in inference mode already)
         with th.no_grad(), th.autocast(self.device.type, dtype=self._autocast_dtype or th.float32, enabled=use_bf16):
@@ -841,8 +839,12 @@ class DualSMC(OffPolicyAlgorithm):
             # fallback_random: random ops run eager PyTorch's kernels on the global RNG, so the draws are eager's
             options = _GEMM_TEMPLATE_OPTIONS if template else {"fallback_random": True}
             self._compiled_plans[template] = th.compile(self.planner.plan, dynamic=False, options=options)
-        self._compiled_plan = self._compiled_plans[template]
-        return self._compiled_plan
+        return self._compiled_plans[template]
+
+    @property
+    def _compiled_plan(self) -> Callable[..., PlanResult] | None:
+        """The compiled plan that a plan on the global RNG uses now (None until the first one compiles it)."""
+        return self._compiled_plans.get(self._uses_gemm_template(None, record=False))
 
     def _plan_batch(
         self,
@@ -1397,7 +1399,7 @@ class DualSMC(OffPolicyAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "_planner_copies"]
         acting += ["_planner_copies_version", "last_plan", "last_summary", "last_belief_mean", "_update_pool"]
-        acting += ["_thread_budget", "_pending_update", "_compiled_plan", "_compiled_plans", "_compiled_transition"]
+        acting += ["_thread_budget", "_pending_update", "_compiled_plans", "_compiled_transition"]
         return [*super()._excluded_save_params(), *acting]
 
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
