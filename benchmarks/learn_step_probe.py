@@ -8,8 +8,10 @@ H = 10, batch 64), one env, one gradient update per env step.
 
 1. **Acting after an update.** ``predict`` alone (the filter update and the plan, as ``speed.py`` times it); the
    first ``predict`` after one gradient update and the one after it; the refresh of the planner's frozen copies of
-   π, T and Q alone (which the first plan after an update does); and ``predict`` after writing 32 MiB (a cache
-   flush without an update). All at one torch thread.
+   π, T and Q alone (which the first plan after an update does); and ``predict`` after other work of about an
+   update's duration that touches no model: writing 32 MiB, summing a 2 MiB tensor 100 times (reads only), a
+   20 ms busy loop in Python (no memory traffic), a 20 ms sleep. All at one torch thread; each in-between's own
+   duration is reported beside it.
 2. **Threads per phase.** ``learn`` in alternating rounds of ``--chunk-steps`` env steps under three thread
    settings, (acting, update) = (1, 1), (1, 2) and (2, 2) torch threads: ``learn`` runs at the acting count and each
    ``train`` call is wrapped to run at the update count. Reported per setting: the median over rounds of ``learn``'s
@@ -79,17 +81,39 @@ def acting_after_an_update(model: Any, repeats: int = 100) -> dict[str, float]:
             for clone, net in zip(copies, nets, strict=True):
                 refresh_copy(clone, net)
             refresh.append(time.perf_counter() - start)
-    flush, flushed = th.empty(8 * 2**20), []
-    for _ in range(repeats):
-        flush.fill_(1.0)
-        flushed.append(act())
-    return {
+    flush, small = th.empty(8 * 2**20), th.empty(2**19)
+
+    def spin() -> None:
+        start = time.perf_counter()
+        while time.perf_counter() - start < 0.02:
+            pass
+
+    def sum_small() -> None:
+        for _ in range(100):
+            small.sum()
+
+    results = {
         "predict_alone_ms": median_ms(alone),
         "first_predict_after_update_ms": median_ms(first),
         "second_predict_after_update_ms": median_ms(second),
         "refresh_planner_copies_ms": median_ms(refresh) if refresh else 0.0,
-        "predict_after_32mib_write_ms": median_ms(flushed),
     }
+    between = {
+        "32mib_write": lambda: flush.fill_(1.0),
+        "2mib_sum_x100": sum_small,
+        "20ms_python_spin": spin,
+        "20ms_sleep": lambda: time.sleep(0.02),
+    }
+    for name, work in between.items():
+        spent, acted = [], []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            work()
+            spent.append(time.perf_counter() - start)
+            acted.append(act())
+        results[f"predict_after_{name}_ms"] = median_ms(acted)
+        results[f"{name}_itself_ms"] = median_ms(spent)
+    return results
 
 
 def threads_per_phase(model: Any, rounds: int, chunk_steps: int) -> dict[str, Any]:
