@@ -262,9 +262,9 @@ class DualSMC(OffPolicyAlgorithm):
         (:func:`sb3_dualsmc.common.networks.reduced_precision_copy`), at any batch size: one env at the paper's floor
         sizes, one thread, quiet: 7.7 → 2.2 ms per plan (docs/results.md, "Speed", session 22). The bf16 hidden
         layers make the plan's arithmetic differ from float32 by bf16 rounding (the noise drawn is the same), so its
-        learning curve was checked by runs of its own (two seeds to 90k: within seed noise of the eager recipe; after
-        the recipe's 90k switch one seed ran lower, docs/results.md). The
-        first compile takes about a minute (later processes reuse inductor's cache);
+        learning curve was checked by runs of its own: two seeds of the floor recipe to 250k, 99.4 % / 27.3 and
+        99.7 % / 25.0 steps on the 1,000 held-out episodes against the eager recipe's 100.0 % / 25.1
+        (docs/results.md). The first compile takes about a minute (later processes reuse inductor's cache);
         without bf16 (``mixed_precision`` off, or not on a CPU) it is the same as True
     :param compile_filter: run the particle filter's weight update (Algorithm 1, lines 4-6: Z's LSTM step, Z on the
         K particles, the normalisation, mean and top-M) through ``torch.compile``, in float32 (the same belief up to
