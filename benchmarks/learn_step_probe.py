@@ -54,7 +54,7 @@ def median_ms(seconds: list[float]) -> float:
 
 
 def acting_after_an_update(model: Any, repeats: int = 100) -> dict[str, float]:
-    """Part 1: ``predict`` alone, after an update, and after a cache flush; the copies' refresh alone (ms)."""
+    """Part 1: ``predict`` alone, after an update and after work that touches no model; the copies' refresh (ms)."""
     env = model.get_env()
     obs = env.reset()
     state = model.predict(obs)[1]
