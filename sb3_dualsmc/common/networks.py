@@ -58,40 +58,6 @@ def mlp(input_dim: int, hidden: list[int], output_dim: int, activation: type[nn.
     return nn.Sequential(*layers)
 
 
-class _SplitFirstLayer(th.autograd.Function):
-    """
-    The first layer of :class:`SplitInputMLP` on its pairs, h_a + b W_bᵀ (h_a = W_a a + bias, one per shared input,
-    broadcast over its pairs), computed as before (the same values), with a backward pass whose matrix products have
-    wide outputs. Autograd's own backward of a linear layer with a narrow input (a 2-D state) forms W_b's gradient as
-    the narrow product gᵀ b and b's as g W_b with W_b row-major, which hit sgemm's slow narrow-output path: a 2112 × 2
-    input with 256 outputs, one thread, AVX2 EPYC: 1.38 ms against 0.11 ms as (bᵀ g)ᵀ, and 0.71 against 0.13 with W_b
-    column-major (docs/results.md, "Speed", session 24).
-    """
-
-    @staticmethod
-    def forward(h_a: th.Tensor, b: th.Tensor, weight_b: th.Tensor) -> th.Tensor:
-        return h_a.unsqueeze(1) + th.nn.functional.linear(b, weight_b)
-
-    @staticmethod
-    def setup_context(ctx: Any, inputs: tuple[th.Tensor, th.Tensor, th.Tensor], output: th.Tensor) -> None:
-        ctx.save_for_backward(inputs[1], inputs[2])
-
-    @staticmethod
-    def backward(ctx: Any, grad: th.Tensor) -> tuple[th.Tensor | None, th.Tensor | None, th.Tensor | None]:
-        b, weight_b = ctx.saved_tensors
-        # in the dtype the forward pass computed in (bfloat16 under autocast, as autocast's casts would), each
-        # gradient returned in its input's dtype
-        grad_2d = grad.reshape(-1, weight_b.shape[0])
-        grad_h_a = grad.sum(1) if ctx.needs_input_grad[0] else None
-        grad_b = grad_w = None
-        if ctx.needs_input_grad[1]:  # g W_b, with W_b held column-major
-            weight_col = weight_b.to(grad.dtype).t().contiguous().t()
-            grad_b = (grad_2d @ weight_col).view(b.shape).to(b.dtype)
-        if ctx.needs_input_grad[2]:  # (bᵀ g)ᵀ: a wide (dim_b, hidden) product, transposed
-            grad_w = (b.reshape(-1, weight_b.shape[1]).to(grad.dtype).t() @ grad_2d).t().to(weight_b.dtype).contiguous()
-        return grad_h_a, grad_b, grad_w
-
-
 class SplitInputMLP(nn.Module):
     """
     ``mlp(dim_a + dim_b, hidden, output)`` on the concatenation [a, b], with the first layer split into W_a a + W_b b.
@@ -119,10 +85,7 @@ class SplitInputMLP(nn.Module):
         :param b: per-pair inputs, shape (B, P, dim_b)
         :return: outputs for each pair, shape (B, P, output_dim)
         """
-        h_a = self.first_a(a)
-        if not (th.is_grad_enabled() and (h_a.requires_grad or b.requires_grad or self.first_b.weight.requires_grad)):
-            return self.rest(h_a.unsqueeze(1) + self.first_b(b))
-        return self.rest(_SplitFirstLayer.apply(h_a, b, self.first_b.weight))
+        return self.rest(self.first_a(a).unsqueeze(1) + self.first_b(b))
 
 
 #: Below this many input or output features, :func:`template_matmul` multiplies and sums instead of a matrix product
