@@ -17,8 +17,9 @@ alternating in one process, in rounds of ``--updates`` updates, between three ve
     python benchmarks/split_layer_backward.py [--threads 1] [--rounds 10] [--label NAME]
         [--out benchmarks/results/split_layer_backward.json]
 
-Before timing, it checks on Z's head that every variant's gradients equal autograd's (float32, to 1e-4). Prints and
-stores every round's median update time (ms) per variant and the medians over rounds.
+Before timing, it checks on Z's head that every variant's gradients equal autograd's (float32, to 1e-4), and times
+the two gradient products alone in both forms (``--rounds 0``: only that). Prints and stores every round's median
+update time (ms) per variant, the medians over rounds, and the products' times.
 """
 
 import argparse
@@ -104,6 +105,19 @@ def check_gradients(head: SplitInputMLP, features: th.Tensor, states: th.Tensor)
     head.zero_grad()
 
 
+def narrow_products_ms(rows: int = 2112, dim_b: int = 2, hidden: int = 256) -> dict[str, float]:
+    """Z's first-layer gradients alone (a (rows, dim_b) input, ``hidden`` units), in autograd's forms and in
+    :func:`_backward`'s: median milliseconds of each."""
+    b, grad, weight = th.randn(rows, dim_b), th.randn(rows, hidden), th.randn(hidden, dim_b)
+    weight_col = weight.t().contiguous().t()
+    return {
+        "weight_grad_autograd_form_ms": timed(lambda: grad.t() @ b, 300),  # gᵀ b, a (hidden, dim_b) output
+        "weight_grad_transposed_ms": timed(lambda: (b.t() @ grad).t(), 300),  # (bᵀ g)ᵀ
+        "input_grad_autograd_form_ms": timed(lambda: grad @ weight, 300),  # W_b row-major
+        "input_grad_column_major_ms": timed(lambda: grad @ weight_col, 300),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--threads", type=int, default=1)
@@ -119,6 +133,7 @@ def main() -> None:
     model = paper_sizes_model(1, args.seed, kwargs)
     head = model.policy.observation_model.head
     check_gradients(head, th.randn(64, head.first_a.in_features), th.randn(64, 33, head.first_b.in_features))
+    products = narrow_products_ms()
     rounds: dict[str, list[float]] = {name: [] for name in VARIANTS}
     try:
         for _ in range(args.rounds):
@@ -127,11 +142,13 @@ def main() -> None:
                 rounds[name].append(round(timed(lambda: model.train(1, 64), args.updates), 2))
     finally:
         SplitInputMLP.forward = PACKAGE_FORWARD  # type: ignore[method-assign]
-    results: dict[str, Any] = {f"{name}_ms": statistics.median(values) for name, values in rounds.items()}
+    results: dict[str, Any] = {f"{name}_ms": statistics.median(values) for name, values in rounds.items() if values}
     results["rounds_ms"] = rounds
+    results.update(products)
     for name in ("own_backward", "fused"):
         pairs = zip(rounds[name], rounds["autograd"], strict=True)
-        results[f"{name}_faster_in_rounds"] = sum(ours < theirs for ours, theirs in pairs)
+        if args.rounds:
+            results[f"{name}_faster_in_rounds"] = sum(ours < theirs for ours, theirs in pairs)
     results.update(run_stamp(args.seed))
     results["kwargs"] = kwargs
     write_labelled(results, args.label, Path(args.out))
