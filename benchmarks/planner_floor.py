@@ -2,7 +2,7 @@
 The compute floor of acting and of a gradient update at the paper's floor-positioning sizes (K = 100, N = 30, M = 3,
 H = 10, batch 64), one env.
 
-    python benchmarks/planner_floor.py [--threads 1] [--repeats 200] [--label NAME]
+    python benchmarks/planner_floor.py [--threads 1] [--repeats 200] [--bf16 auto|on|off] [--label NAME]
         [--out benchmarks/results/planner_floor.json]
 
 Issue 3 asks for acting ≤ 4 ms per step and ``learn`` ≥ 40 env steps/s. This script asks what the arithmetic alone
@@ -13,8 +13,8 @@ costs on this CPU, independently of how well the rest of the code is written. Fo
 2. with the core's peak matmul throughput (a 1024³ product, float32 and bfloat16), the time at peak;
 3. every matrix product it issues (``linear``, ``addmm``, ``baddbmm``, ``mm``, ``bmm``, backward passes included;
    recorded with a ``TorchDispatchMode``: op, shapes, dtype), replayed back to back as isolated calls on fresh tensors
-   of the same shapes, in float32, in bfloat16 and in the dtype each ran in: the time of the products alone, with no
-   other op, no Python and no autograd between them;
+   of the same shapes, in float32, in bfloat16 (``--bf16``; by default only where the CPU has AMX) and in the dtype
+   each ran in: the time of the products alone, with no other op, no Python and no autograd between them;
 4. the time of the thing itself, in the same process.
 
 (2) is the floor at peak; (3) is the floor of these matrix products as the BLAS executes them at these shapes.
@@ -28,6 +28,8 @@ import torch as th
 from _results import paper_sizes_model, run_stamp, timed, write_labelled  # benchmarks/_results.py (on sys.path)
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import FlopCounterMode
+
+from sb3_dualsmc.dualsmc.dualsmc import cpu_has_amx_bf16
 
 #: The matrix products recorded, by their aten name, and the function that replays each
 MATMULS = {
@@ -76,6 +78,13 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--bf16",
+        choices=["auto", "on", "off"],
+        default="auto",
+        help="also the bfloat16 peak and replays (auto: where the CPU has AMX; elsewhere bf16 is emulated, ~1 GFLOP/s, "
+        "and its replays take minutes)",
+    )
     parser.add_argument("--label", default="current")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "planner_floor.json"))
     args = parser.parse_args()
@@ -96,10 +105,10 @@ def main() -> None:
     def train() -> None:
         model.train(1, 64)
 
-    results: dict[str, Any] = {
-        "peak_gflops_fp32": peak_gflops(th.float32),
-        "peak_gflops_bf16": peak_gflops(th.bfloat16),
-    }
+    bf16 = args.bf16 == "on" or (args.bf16 == "auto" and cpu_has_amx_bf16())
+    results: dict[str, Any] = {"peak_gflops_fp32": peak_gflops(th.float32)}
+    if bf16:
+        results["peak_gflops_bf16"] = peak_gflops(th.bfloat16)
     for name, fn in (("plan", plan), ("acting", act), ("update", train)):
         with FlopCounterMode(display=False) as counter:
             fn()
@@ -111,10 +120,11 @@ def main() -> None:
         results[f"{name}_matmul_calls"] = len(calls)
         results[f"{name}_matmul_shapes"] = sorted({f"{op.split('.')[1]} {shapes} {dtype}" for op, shapes, dtype in calls})
         results[f"{name}_floor_at_fp32_peak_ms"] = flops / (results["peak_gflops_fp32"] * 1e9) * 1e3
-        results[f"{name}_floor_at_bf16_peak_ms"] = flops / (results["peak_gflops_bf16"] * 1e9) * 1e3
         results[f"{name}_matmuls_replayed_as_run_ms"] = replay(calls, None, args.repeats)
         results[f"{name}_matmuls_replayed_fp32_ms"] = replay(calls, th.float32, args.repeats)
-        results[f"{name}_matmuls_replayed_bf16_ms"] = replay(calls, th.bfloat16, args.repeats)
+        if bf16:
+            results[f"{name}_floor_at_bf16_peak_ms"] = flops / (results["peak_gflops_bf16"] * 1e9) * 1e3
+            results[f"{name}_matmuls_replayed_bf16_ms"] = replay(calls, th.bfloat16, args.repeats)
         results[f"{name}_ms"] = timed(fn, args.repeats if name != "update" else args.repeats // 4)
     results.update(run_stamp(args.seed))
     write_labelled(results, args.label, args.out)
