@@ -10,7 +10,7 @@ costs on this CPU, independently of how well the rest of the code is written. Fo
 (``predict``: filter update + plan) and one gradient update it measures:
 
 1. the floating-point operations (``torch.utils.flop_counter.FlopCounterMode``);
-2. with the core's peak matmul throughput (a 1024³ product, float32 and bfloat16), the time at peak;
+2. with the core's peak matmul throughput (a 1024³ product, float32, and bfloat16 with ``--bf16``), the time at peak;
 3. every matrix product it issues (``linear``, ``addmm``, ``baddbmm``, ``mm``, ``bmm``, backward passes included;
    recorded with a ``TorchDispatchMode``: op, shapes, dtype), replayed back to back as isolated calls on fresh tensors
    of the same shapes, in float32, in bfloat16 (``--bf16``; by default only where the CPU has AMX) and in the dtype

@@ -4,10 +4,11 @@ Does a hand-written backward pass for the split first layer of Z's and P's heads
 
 ``SplitInputMLP``'s first layer on its pairs is h_a + b W_bᵀ, with b a 2-D state (Z's head) or P's noise. Autograd's
 backward of ``nn.Linear`` forms W_b's gradient as the narrow product gᵀ b (256 × 2112 @ 2112 × 2) and b's as g W_b
-with W_b row-major; alone, on the AVX2 EPYC at one thread, those take 1.38 ms and 0.71 ms, against 0.11 and 0.13 ms
-as (bᵀ g)ᵀ and with W_b column-major. This probe measures what that is worth inside one gradient update at the paper's
-floor-positioning sizes (K = 100, N = 30, M = 3, H = 10, batch 64, one env, ``discriminator_negatives=16``),
-alternating in one process, in rounds of ``--updates`` updates, between three versions of ``SplitInputMLP.forward``:
+with W_b row-major; alone, on the AVX2 EPYC at one thread, those take 1.44 ms and 0.75 ms, against 0.11 and 0.14 ms
+as (bᵀ g)ᵀ and with W_b column-major (``--rounds 0``). This probe measures what that is worth inside one gradient
+update at the paper's floor-positioning sizes (K = 100, N = 30, M = 3, H = 10, batch 64, one env,
+``discriminator_negatives=16``), alternating in one process, in rounds of ``--updates`` updates, between three
+versions of ``SplitInputMLP.forward``:
 
 - ``autograd``: the package's (autograd differentiates h_a + Linear(b));
 - ``own_backward``: the same forward values, the backward above;
@@ -80,10 +81,9 @@ PACKAGE_FORWARD = SplitInputMLP.forward
 
 def _with(function: type[th.autograd.Function]) -> Any:
     def forward(self: SplitInputMLP, a: th.Tensor, b: th.Tensor) -> th.Tensor:
-        h_a = self.first_a(a)
         if not th.is_grad_enabled():
-            return self.rest(h_a.unsqueeze(1) + self.first_b(b))
-        return self.rest(function.apply(h_a, b, self.first_b.weight))
+            return PACKAGE_FORWARD(self, a, b)
+        return self.rest(function.apply(self.first_a(a), b, self.first_b.weight))
 
     return forward
 
@@ -145,9 +145,9 @@ def main() -> None:
     results: dict[str, Any] = {f"{name}_ms": statistics.median(values) for name, values in rounds.items() if values}
     results["rounds_ms"] = rounds
     results.update(products)
-    for name in ("own_backward", "fused"):
-        pairs = zip(rounds[name], rounds["autograd"], strict=True)
-        if args.rounds:
+    if args.rounds:
+        for name in ("own_backward", "fused"):
+            pairs = zip(rounds[name], rounds["autograd"], strict=True)
             results[f"{name}_faster_in_rounds"] = sum(ours < theirs for ours, theirs in pairs)
     results.update(run_stamp(args.seed))
     results["kwargs"] = kwargs
