@@ -8,6 +8,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 #: Exit status of a training script whose run folder another process is training (EX_TEMPFAIL).
 RUN_LOCKED_EXIT = 75
 
@@ -180,6 +182,18 @@ def lock_run_dir(run_dir: Path) -> None:
     handle.write(f"{os.getpid()}\n")
     handle.flush()
     _HELD_LOCKS.append(handle)
+
+
+def part_seed(seed: int, resumes: int) -> int:
+    """
+    The seed of a run's part after ``resumes`` resumptions: ``seed`` itself for the first part, then a number mixed
+    from (seed, resumes). Until session 26 it was ``seed + resumes``, so seed 0's first resumed part replayed seed 1's
+    first episodes and draws, and runs of neighbouring seeds were not independent. Below 2**31, so that
+    ``make_vec_env``'s ``seed + rank`` stays a valid numpy seed.
+    """
+    if resumes == 0:
+        return seed
+    return int(np.random.SeedSequence([seed, resumes]).generate_state(1)[0] >> 1)
 
 
 def load_for_resume(algo_class: Any, path: str | Path, env: Any, seed: int) -> Any:

@@ -36,25 +36,39 @@ from _results import (  # benchmarks/_results.py (the script's folder is on sys.
     RESULTS_DIR,
     load_for_resume,
     lock_run_dir,
+    part_seed,
     plot_curve,
     save_checkpoint,
 )
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 class WallClockBudget(BaseCallback):
-    """An SB3 callback that stops training after ``seconds`` of wall-clock."""
+    """
+    An SB3 callback that stops training after ``seconds`` of wall-clock. An off-policy algorithm stops at the next
+    step. An on-policy one (``rollout_boundary``, RecurrentPPO) finishes the rollout it is collecting and that
+    rollout's update, and stops at the first step of the next rollout (which ``collect_rollouts`` drops): a chunk then
+    loses one step per env instead of the partly collected rollout (up to ``n_steps``), as it did until session 26.
+    """
 
-    def __init__(self, seconds: float) -> None:
+    def __init__(self, seconds: float, rollout_boundary: bool = False) -> None:
         super().__init__()
         self.seconds = seconds
+        self.rollout_boundary = rollout_boundary
+        self.over = False
 
     def _on_training_start(self) -> None:
         self.start = time.perf_counter()
 
+    def _on_rollout_start(self) -> None:
+        self.over = time.perf_counter() - self.start >= self.seconds
+
     def _on_step(self) -> bool:
+        if self.rollout_boundary:
+            return not self.over
         return time.perf_counter() - self.start < self.seconds
 
 
@@ -99,13 +113,13 @@ def main() -> None:
     progress_path = run_dir / "progress.json" if run_dir else None
     progress = json.loads(progress_path.read_text()) if progress_path and progress_path.exists() else None
     resumes = progress["resumes"] + 1 if progress else 0
-    env = make_vec_env(args.env, n_envs=n_envs, seed=args.seed + resumes)  # fresh episodes on each resume
+    env = make_vec_env(args.env, n_envs=n_envs, seed=part_seed(args.seed, resumes))  # fresh episodes on each resume
     if frame_stack > 1:
         env = VecFrameStack(env, frame_stack)
     config = zoo.constructor_kwargs(config, env.action_space.shape[0])
     algo_class = ALGOS[args.algo]
     if progress:
-        model = load_for_resume(algo_class, run_dir / "model.zip", env, args.seed + resumes)
+        model = load_for_resume(algo_class, run_dir / "model.zip", env, part_seed(args.seed, resumes))
         if (run_dir / "replay_buffer.pkl").exists():
             model.load_replay_buffer(run_dir / "replay_buffer.pkl")
         train_seconds = float(progress["train_seconds"])
@@ -122,7 +136,8 @@ def main() -> None:
     while train_seconds < args.budget_seconds and model.num_timesteps < n_timesteps:
         seconds = min(args.chunk_seconds if chunked else math.inf, args.budget_seconds - train_seconds)
         start = time.perf_counter()
-        model.learn(n_timesteps - model.num_timesteps, callback=WallClockBudget(seconds), reset_num_timesteps=False)
+        budget = WallClockBudget(seconds, rollout_boundary=isinstance(model, OnPolicyAlgorithm))
+        model.learn(n_timesteps - model.num_timesteps, callback=budget, reset_num_timesteps=False)
         train_seconds += time.perf_counter() - start
         if args.curve_episodes > 0:
             result = evaluate_pomdp(
@@ -134,6 +149,7 @@ def main() -> None:
                 "success_rate": result.success_rate,
                 "mean_steps": result.mean_steps,
                 "false_target_rate": result.false_target_rate,
+                "eval_episodes": args.curve_episodes,
             }
             curve.append(point)
             print(json.dumps(point), flush=True)

@@ -8,7 +8,9 @@ curve "unchanged within seed noise"?
 
 At each common curve point (every ``--every`` env steps up to ``--up-to``) it prints each run's success, each
 group's mean and standard deviation over its seeds, and the difference of the means with its standard error
-(from the seeds' spread, and from the binomial noise of the validation episodes per point). Over all points it
+(from the seeds' spread, and from the binomial noise of the validation episodes per point; the runs must share
+their validation episodes, checked unless ``--allow-different-episodes``, and the points' recorded episode counts
+are used). Over all points it
 gives each run's mean success (the area under its curve) and a permutation test of the two groups' mean areas:
 the share of the ways of splitting the runs into groups of those sizes whose difference is at least as large as the
 observed one (exact, every split enumerated). With two or three seeds a group this is a coarse test: it can only
@@ -31,6 +33,40 @@ def load_curve(path: str) -> dict[int, float]:
     return {int(point["env_steps"]): float(point["success_rate"]) for point in load_result(path)["curve"]}
 
 
+def validation_episodes(
+    paths: list[str], steps: list[int], default_episodes: int, allow_different: bool = False
+) -> dict[int, int]:
+    """
+    Check that every run's curve points were measured on the same validation episodes, and return the number of
+    episodes behind each point (env steps -> n). The episodes are seeds ``curve_seed_offset + i`` (runs that do not
+    record the offset used the held-out seeds, as ``floor_positioning.py`` assumes on resuming them); the points'
+    ``eval_episodes`` (recorded since session 26) must agree, and ``default_episodes`` stands in where none is
+    recorded. Runs on different episodes are not paired: their difference carries the episodes' sampling noise as
+    well as the seeds'. That is refused, naming the runs, unless ``allow_different`` (then printed as a warning).
+    """
+    from sb3_dualsmc.common.evaluation import HELD_OUT_SEED_OFFSET
+
+    records = {path: load_result(path) for path in paths}
+    offsets = {path: record.get("curve_seed_offset", HELD_OUT_SEED_OFFSET) for path, record in records.items()}
+    if len(set(offsets.values())) > 1:
+        message = f"the runs' curves were measured on different validation episodes (curve_seed_offset): {offsets}"
+        if not allow_different:
+            raise SystemExit(f"{message}; --allow-different-episodes compares them anyway")
+        print(f"warning: {message}")
+    episodes = {}
+    for s in steps:
+        recorded = {
+            path: int(point.get("eval_episodes", default_episodes))
+            for path, record in records.items()
+            for point in record["curve"]
+            if int(point["env_steps"]) == s
+        }
+        if len(set(recorded.values())) > 1:
+            raise SystemExit(f"the runs' points at {s} env steps were measured on different numbers of episodes: {recorded}")
+        episodes[s] = next(iter(recorded.values()))
+    return episodes
+
+
 def permutation_p_value(a: list[float], b: list[float]) -> float:
     """Exact two-sided permutation test of mean(a) − mean(b) over every split of the pooled values."""
     pooled, n_a = np.array(a + b), len(a)
@@ -51,7 +87,14 @@ def main() -> None:
     parser.add_argument("--labels", nargs=2, default=["A", "B"])
     parser.add_argument("--every", type=int, default=10_000)
     parser.add_argument("--up-to", type=int, default=90_000)
-    parser.add_argument("--eval-episodes", type=int, default=50, help="episodes behind each curve point")
+    parser.add_argument(
+        "--eval-episodes", type=int, default=50, help="episodes behind each curve point, where the curve does not record it"
+    )
+    parser.add_argument(
+        "--allow-different-episodes",
+        action="store_true",
+        help="compare runs whose curves were measured on different validation episodes (refused by default)",
+    )
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
 
@@ -59,6 +102,7 @@ def main() -> None:
     steps = [s for s in range(args.every, args.up_to + 1, args.every) if all(s in c for g in groups.values() for c in g)]
     if not steps:
         raise SystemExit("no curve point common to every run at the requested steps")
+    episodes = validation_episodes([*args.a, *args.b], steps, args.eval_episodes, args.allow_different_episodes)
     rows = []
     header = f"{'env steps':>9} | " + " | ".join(f"{label} (runs; mean ± sd)" for label in groups) + " | B − A ± se"
     print(header)
@@ -71,7 +115,7 @@ def main() -> None:
             cells.append(f"{'/'.join(f'{v:.0f}' for v in values)}; {np.mean(values):.1f} ± {np.std(values, ddof=1):.1f}")
         a_vals, b_vals = (np.array(row[label]) for label in groups)
         # standard error of the difference of the means: seed spread (ddof 1) or, if larger, the episodes' binomial noise
-        n_ep = args.eval_episodes
+        n_ep = episodes[s]
         binomial = [np.sqrt(np.mean(v) / 100 * (1 - np.mean(v) / 100) / (n_ep * len(v))) * 100 for v in (a_vals, b_vals)]
         seeds = [np.std(v, ddof=1) / np.sqrt(len(v)) for v in (a_vals, b_vals)]
         se = float(np.hypot(max(seeds[0], binomial[0]), max(seeds[1], binomial[1])))

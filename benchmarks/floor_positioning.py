@@ -32,6 +32,7 @@ from _results import (  # benchmarks/_results.py (the script's folder is on sys.
     load_for_resume,
     lock_run_dir,
     machine,
+    part_seed,
     plot_curve,
     save_checkpoint,
 )
@@ -137,9 +138,9 @@ def main() -> None:
 
     if ckpt.exists():
         n_envs = int(json.loads(curve_path.read_text()).get("n_envs", 1))
-        part_seed = args.seed + model_resumes(run_dir)
-        env = make_vec_env(args.env, n_envs=n_envs, seed=part_seed, wrapper_class=wrapper)
-        model = load_for_resume(DualSMC, ckpt, env, part_seed)  # fresh episodes and draws in each part
+        seed = part_seed(args.seed, model_resumes(run_dir))
+        env = make_vec_env(args.env, n_envs=n_envs, seed=seed, wrapper_class=wrapper)
+        model = load_for_resume(DualSMC, ckpt, env, seed)  # fresh episodes and draws in each part
         model.load_replay_buffer(buffer_path)
         record = json.loads(curve_path.read_text())
         print(f"resumed at {model.num_timesteps} steps from {ckpt}")
@@ -192,6 +193,7 @@ def main() -> None:
             "false_target_rate": result.false_target_rate,
             "mean_rmse": result.mean_rmse,
             "steps_per_second": round(steps / chunk_seconds, 2),
+            "eval_episodes": args.eval_episodes,
         }
         record["curve"].append(point)
         if point["success_rate"] >= max(p["success_rate"] for p in record["curve"]):

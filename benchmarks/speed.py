@@ -4,7 +4,8 @@ Speed of DualSMC at the paper's floor-positioning sizes (K = 100, N = 30, M = 3,
     python benchmarks/speed.py [--label NAME] [--learn-steps 600] [--learn-warmup 50] [--long-steps 0] [--n-envs 1]
         [--threads 0] [--kwargs JSON] [--out benchmarks/results/speed.json]
 
-Measures one acting step (``predict``: filter update + planner + resampling + transition), the planner alone, one
+Measures one acting step (``predict``: filter update + planner + resampling + transition), the same step with
+``deterministic=True`` (each env's noise from its own generator, since session 26), the planner alone, one
 gradient update of all networks, env steps per second of ``learn`` (one update per step), and the peak resident
 memory. ``--long-steps N`` also runs ``learn`` for N steps and records the resident memory every N/10 steps (it should
 stay flat). ``--n-envs E`` acts for E environments in one batched ``predict`` (the planner's (E, N, M) batch) and
@@ -65,14 +66,20 @@ def main() -> None:
         nonlocal state
         _, state = model.predict(obs, state=state)
 
+    def act_deterministic() -> None:  # each env from its own seeded generator (DualSMC.predict)
+        nonlocal state
+        _, state = model.predict(obs, state=state, deterministic=True)
+
     summary = model._summary
     results = {
         "n_envs": args.n_envs,
         "acting_ms": timed(act, 200),
+        "deterministic_acting_ms": timed(act_deterministic, 200),
         "planner_ms": timed(lambda: model._plan(summary, False), 200),
         "update_ms": timed(lambda: model.train(1, 64), 50),
     }
     results["acting_ms_per_env_step"] = results["acting_ms"] / args.n_envs
+    results["deterministic_acting_ms_per_env_step"] = results["deterministic_acting_ms"] / args.n_envs
     model.learning_starts = 0
     if args.learn_warmup:
         model.learn(args.learn_warmup, reset_num_timesteps=False)

@@ -11,7 +11,7 @@ from tiny import tiny_model
 from sb3_dualsmc import DualSMC
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from _results import load_for_resume, save_together
+from _results import load_for_resume, part_seed, save_together
 
 ENV = "dualsmc_envs:FloorPositioning-v0"
 
@@ -52,3 +52,28 @@ def test_a_checkpoint_interrupted_while_writing_keeps_the_previous_files(tmp_pat
     save_together([(lambda p: p.write_bytes(b"model 2"), model_path), ("curve 2", curve_path)])
     assert model_path.read_bytes() == b"model 2" and curve_path.read_text() == "curve 2"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["curve.json", "model.bin"]  # no temporary left behind
+
+
+def test_resumed_parts_of_neighbouring_seeds_do_not_share_seeds() -> None:
+    # the first part keeps the run's seed; resumed parts get seeds mixed from (seed, resumes), reproducibly, so that
+    # seed 0's first resumed part no longer replays seed 1's first part (seed + resumes did)
+    assert part_seed(3, 0) == 3
+    parts = {(seed, resumes): part_seed(seed, resumes) for seed in range(5) for resumes in range(6)}
+    assert len(set(parts.values())) == len(parts)
+    assert part_seed(0, 1) not in range(5) and part_seed(0, 1) == part_seed(0, 1)
+    assert all(0 <= s < 2**31 for s in parts.values())
+
+
+@pytest.mark.parametrize("rollout_boundary", [True, False])
+def test_the_wall_clock_budget_stops_an_on_policy_run_between_rollouts(monkeypatch, rollout_boundary: bool) -> None:
+    # a clock that reads one "second" per env step taken; a 20 s budget expires in the second 16-step rollout
+    import baselines_floor
+    from sb3_contrib import RecurrentPPO
+
+    model = RecurrentPPO("MlpLstmPolicy", _env(0), n_steps=16, batch_size=16, n_epochs=1, seed=0)
+    monkeypatch.setattr(baselines_floor.time, "perf_counter", lambda: float(model.num_timesteps))
+    model.learn(10_000, callback=baselines_floor.WallClockBudget(20, rollout_boundary=rollout_boundary))
+    if rollout_boundary:  # both rollouts collected and trained, then one dropped step of the third
+        assert (model._n_updates, model.num_timesteps) == (2, 33)
+    else:  # stopped in the middle of the second rollout, whose steps are never trained on
+        assert model._n_updates == 1 and 16 < model.num_timesteps < 32

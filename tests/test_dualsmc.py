@@ -122,7 +122,7 @@ def test_deterministic_predict_draws_fresh_noise_at_each_step_of_an_episode() ->
     noise_states = []
 
     def spy(particles, actions, generator):
-        noise_states.append(generator.get_state().clone())  # where the transition noise of this call starts
+        noise_states.append(th.cat(generator.get_state()))  # where the transition noise of this call starts
         return transition(particles, actions, generator)
 
     model.particle_filter.transition = spy
@@ -140,6 +140,38 @@ def test_deterministic_predict_draws_fresh_noise_at_each_step_of_an_episode() ->
     # a new episode starts from the same draws as the first step
     model.predict(obs, state=state2, episode_start=np.array([True]), deterministic=True)
     assert th.equal(noise_states[4], noise_states[0])
+
+
+@pytest.mark.parametrize(
+    "variant",
+    [
+        {},
+        {"planner": "smcp"},
+        {"planner": "pi_smcp"},
+        {"filter_type": "lstm"},
+        {"proposer_decay": 0.9, "resample_jitter": 0.5, "resampling": "systematic", "planning_horizon": 3},
+    ],
+    ids=["dualsmc", "smcp", "pi_smcp", "lstm", "decay_jitter_systematic"],
+)
+def test_deterministic_predict_of_an_env_does_not_depend_on_the_envs_beside_it(variant: dict) -> None:
+    # each env draws its filter and planner noise from its own generator: batched, an env gets the actions and the
+    # belief it gets alone, along an episode and across a restart of another env
+    model = tiny_model(**variant)
+    envs = [gym.make(ENV_ID) for _ in range(3)]
+    obs = [env.reset(seed=seed)[0] for env, seed in zip(envs, (1, 2, 3), strict=True)]
+    alone = [None] * 3
+    batch_state = None
+    for step in range(4):
+        starts = np.array([step == 0, step in (0, 1), step == 0])  # env 1 restarts at step 1: it resamples out of phase
+        batch_actions, batch_state = model.predict(np.stack(obs), state=batch_state, episode_start=starts, deterministic=True)
+        for e in range(3):
+            start_e = starts[e : e + 1]
+            action_e, alone[e] = model.predict(obs[e][None], state=alone[e], episode_start=start_e, deterministic=True)
+            np.testing.assert_allclose(batch_actions[e], action_e[0], rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(batch_state[0][e], alone[e][0][0], rtol=1e-5, atol=1e-6)
+        obs = [env.step(a)[0] for env, a in zip(envs, batch_actions, strict=True)]
+    # and the per-env noise is not one stream shared by the batch: the three envs' beliefs differ from each other
+    assert not np.allclose(batch_state[0][0], batch_state[0][2])
 
 
 def test_save_load_gives_the_same_deterministic_predictions(tmp_path) -> None:

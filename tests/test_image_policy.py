@@ -186,3 +186,22 @@ def test_a_checkpoint_from_before_image_last_stride_loads_with_its_stride_1_enco
     assert loaded.policy_kwargs["image_last_stride"] == 1 and loaded.policy.image_encoder.fc[0].in_features == 5 * 5 * 64
     obs = gym.make("LightDark3D-v0").reset(seed=0)[0]
     np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], old.predict(obs, deterministic=True)[0])
+
+
+def test_deterministic_actions_on_images_do_not_depend_on_the_env_beside_it() -> None:
+    # resampling every 2 steps, env 1 restarting at step 1: at step 2 only env 0 resamples, drawing its proposals
+    # from its own generator on its own image (the shared image feature is not reused for the subset)
+    model = image_model(resample_every=2)
+    envs = [small_env() for _ in range(2)]
+    obs = [env.reset(seed=seed)[0] for env, seed in zip(envs, (4, 5), strict=True)]
+    alone, batch_state = [None, None], None
+    for step in range(3):
+        starts = np.array([step == 0, step in (0, 1)])
+        stacked = {key: np.stack([o[key] for o in obs]) for key in obs[0]}
+        actions, batch_state = model.predict(stacked, state=batch_state, episode_start=starts, deterministic=True)
+        for e in range(2):
+            single = {key: value[None] for key, value in obs[e].items()}
+            action_e, alone[e] = model.predict(single, state=alone[e], episode_start=starts[e : e + 1], deterministic=True)
+            np.testing.assert_allclose(actions[e], action_e[0], rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(batch_state[0][e], alone[e][0][0], rtol=1e-5, atol=1e-6)
+        obs = [env.step(a)[0] for env, a in zip(envs, actions, strict=True)]

@@ -129,9 +129,10 @@ def evaluate_pomdp(
     :param progress_bar: show a tqdm progress bar over episodes
     :param agent_seed: seed of torch's global RNG for the run, which the agent's own draws come from (stochastic
         actions, the filter's and the planner's noise), so that a stochastic evaluation is reproducible; the caller's
-        RNG state is restored afterwards. None: the agent draws from the RNG as it stands. (A deterministic
-        DualSMC ``predict`` draws from its own generator, seeded by the belief; its actions depend on the batch as
-        a whole, so ``batch_size`` is part of the protocol.)
+        RNG state is restored afterwards. None: the agent draws from the RNG as it stands. The batch's draws from
+        it interleave, so stochastic results depend on ``batch_size`` too. (A deterministic DualSMC ``predict``
+        gives each env its own generator, seeded by its belief: an episode's result does not depend on the episodes
+        beside it, to float rounding of the batched products.)
     """
     for name, value in (("n_episodes", n_episodes), ("batch_size", batch_size)):
         if not isinstance(value, int | np.integer) or value < 1:

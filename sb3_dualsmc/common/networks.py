@@ -24,6 +24,8 @@ import torch as th
 from gymnasium import spaces
 from torch import nn
 
+from sb3_dualsmc.common import generators as gen
+
 LOG_STD_MIN = -20.0
 LOG_STD_MAX = 2.0
 
@@ -287,6 +289,11 @@ def observation_batch_size(obs: Any) -> int:
     return next(iter(obs.values())).shape[0] if isinstance(obs, dict) else obs.shape[0]
 
 
+def observation_rows(obs: Observation, rows: th.Tensor) -> Observation:
+    """The observations of the batch rows ``rows`` (an index tensor), from a tensor or a dict of tensors."""
+    return {key: value[rows] for key, value in obs.items()} if isinstance(obs, dict) else obs[rows]
+
+
 class MLPEncoder(nn.Sequential):
     """
     ``mlp(obs_dim, arch, feature_dim)`` then ReLU: the encoder of a flat observation. It takes (and ignores) an
@@ -547,7 +554,7 @@ class Proposer(nn.Module):
         self,
         obs: Observation,
         n_samples: int,
-        generator: th.Generator | None = None,
+        generator: gen.RandomSource = None,
         image_feature: th.Tensor | None = None,
     ) -> th.Tensor:
         """
@@ -559,7 +566,7 @@ class Proposer(nn.Module):
         """
         feature = self.encoder(obs, image_feature)
         n = feature.shape[0]
-        noise = th.randn(n, n_samples, self.noise_dim, device=feature.device, generator=generator, dtype=feature.dtype)
+        noise = gen.randn((n, n_samples, self.noise_dim), generator, feature.device, feature.dtype)
         return self.normalizer.squash(self.head(feature, noise))
 
 
@@ -616,16 +623,14 @@ class TransitionModel(nn.Module):
             log_prob = log_prob * self.dynamic_mask
         return log_prob.sum(-1), reward
 
-    def sample(
-        self, states: th.Tensor, actions: th.Tensor, generator: th.Generator | None = None
-    ) -> tuple[th.Tensor, th.Tensor]:
+    def sample(self, states: th.Tensor, actions: th.Tensor, generator: gen.RandomSource = None) -> tuple[th.Tensor, th.Tensor]:
         """
         Sample s' ~ T_ψ(· | s, a), clamped to the state space, and predict r(s, a).
 
         :return: next states (..., state_dim) and rewards (...)
         """
         mean, log_std, reward = self(states, actions)
-        noise = th.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
+        noise = gen.randn(mean.shape, generator, mean.device, mean.dtype)
         if self.static_dims:
             noise = noise * self.dynamic_mask
         return self.normalizer.clamp(states + mean + th.exp(log_std) * noise), reward
@@ -714,7 +719,7 @@ class BeliefActor(nn.Module):
         return mean, th.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
 
     def sample(
-        self, top_states: th.Tensor, mean_state: th.Tensor, generator: th.Generator | None = None
+        self, top_states: th.Tensor, mean_state: th.Tensor, generator: gen.RandomSource = None
     ) -> tuple[th.Tensor, th.Tensor]:
         """
         Reparameterised sample a = tanh(μ + σ ε) and its log-probability (with the tanh correction).
@@ -722,7 +727,7 @@ class BeliefActor(nn.Module):
         :return: actions (..., action_dim) in [-1, 1] and log π(a | ·), shape (...)
         """
         mean, log_std = self.distribution(top_states, mean_state)
-        noise = th.randn(mean.shape, device=mean.device, dtype=mean.dtype, generator=generator)
+        noise = gen.randn(mean.shape, generator, mean.device, mean.dtype)
         pre_tanh = mean + th.exp(log_std) * noise
         action = th.tanh(pre_tanh)
         # log N(u; μ, σ) − log(1 − tanh(u)²), the latter written stably as 2 (log 2 − u − softplus(−2u))

@@ -20,8 +20,9 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
+from sb3_dualsmc.common import generators as gen
 from sb3_dualsmc.common import resampling as rs
-from sb3_dualsmc.common.networks import LSTMStateEstimator, ObservationModel, Proposer
+from sb3_dualsmc.common.networks import LSTMStateEstimator, ObservationModel, Proposer, observation_rows
 
 Hidden = tuple[th.Tensor, th.Tensor]
 
@@ -49,6 +50,20 @@ class Belief:
     def to_numpy(self) -> tuple[np.ndarray, ...]:
         """The belief as a tuple of numpy arrays (the ``state`` that :meth:`DualSMC.predict` hands back)."""
         return tuple(t.detach().cpu().numpy() for t in (self.particles, self.log_weights, *self.hidden, self.steps))
+
+    def index_select(self, rows: th.Tensor) -> "Belief":
+        """The belief of the environments ``rows`` (an index tensor)."""
+        hidden = (self.hidden[0][rows], self.hidden[1][rows])
+        return Belief(self.particles[rows], self.log_weights[rows], hidden, self.steps[rows])
+
+    def index_copy(self, rows: th.Tensor, other: "Belief") -> "Belief":
+        """A copy of the belief with environments ``rows`` (an index tensor) replaced by ``other``'s, in order."""
+        return Belief(
+            self.particles.index_copy(0, rows, other.particles),
+            self.log_weights.index_copy(0, rows, other.log_weights),
+            (self.hidden[0].index_copy(0, rows, other.hidden[0]), self.hidden[1].index_copy(0, rows, other.hidden[1])),
+            self.steps.index_copy(0, rows, other.steps),
+        )
 
     @classmethod
     def from_numpy(cls, arrays: Sequence[np.ndarray], device: th.device | str = "cpu") -> "Belief":
@@ -105,11 +120,11 @@ class PriorSampler:
         self.low = th.as_tensor(np.stack([b.low for b in boxes]), dtype=th.float32)
         self.high = th.as_tensor(np.stack([b.high for b in boxes]), dtype=th.float32)
 
-    def sample(self, n_envs: int, n_particles: int, device: th.device, generator: th.Generator | None = None) -> th.Tensor:
+    def sample(self, n_envs: int, n_particles: int, device: th.device, generator: gen.RandomSource = None) -> th.Tensor:
         """Particles of shape (n_envs, n_particles, D)."""
         low, high = self.low.to(device), self.high.to(device)
-        which = th.randint(low.shape[0], (n_envs, n_particles), device=device, generator=generator)
-        u = th.rand(n_envs, n_particles, low.shape[1], device=device, generator=generator)
+        which = gen.randint(low.shape[0], (n_envs, n_particles), generator, device)
+        u = gen.rand((n_envs, n_particles, low.shape[1]), generator, device)
         return low[which] + u * (high[which] - low[which])
 
 
@@ -150,7 +165,7 @@ class ParticleFilter:
         self,
         observation_model: ObservationModel,
         proposer: Proposer | None,
-        transition: Callable[[th.Tensor, th.Tensor, th.Generator | None], th.Tensor],
+        transition: Callable[[th.Tensor, th.Tensor, gen.RandomSource], th.Tensor],
         prior: PriorSampler,
         n_particles: int = 100,
         resample_every: int = 8,
@@ -204,18 +219,23 @@ class ParticleFilter:
         self._compiled_update = th.compile(self._update, dynamic=False) if self.compile else None
 
     # --- beliefs ---------------------------------------------------------------------------------------------
-    def initial_belief(self, n_envs: int, device: th.device, generator: th.Generator | None = None) -> Belief:
+    def initial_belief(self, n_envs: int, device: th.device, generator: gen.RandomSource = None) -> Belief:
         """Algorithm 1, line 1: K particles from the prior, uniform weights, zero LSTM state."""
         particles = self.prior.sample(n_envs, self.n_particles, device, generator)
         log_weights = th.full((n_envs, self.n_particles), -float(np.log(self.n_particles)), device=device)
         hidden = self.observation_model.initial_hidden(n_envs, device)
         return Belief(particles, log_weights, hidden, th.zeros(n_envs, dtype=th.long, device=device))
 
-    def reset(self, belief: Belief, mask: th.Tensor, generator: th.Generator | None = None) -> Belief:
+    def reset(self, belief: Belief, mask: th.Tensor, generator: gen.RandomSource = None) -> Belief:
         """Restart the belief of the environments where ``mask`` (E,) is True (their episode started)."""
         if not bool(mask.any()):
             return belief
-        fresh = self.initial_belief(belief.n_envs, belief.particles.device, generator)
+        if isinstance(generator, gen.EnvGenerators):  # only the restarting envs draw: no env's noise depends on another's
+            restart = mask.nonzero().squeeze(-1)
+            drawn = self.initial_belief(restart.numel(), belief.particles.device, generator.subset(mask))
+            fresh = belief.index_copy(restart, drawn)
+        else:
+            fresh = self.initial_belief(belief.n_envs, belief.particles.device, generator)
         m = mask.view(-1, 1, 1)
         return Belief(
             th.where(m, fresh.particles, belief.particles),
@@ -291,7 +311,7 @@ class ParticleFilter:
         )
         return replace(belief, log_weights=log_weights, hidden=hidden), summary
 
-    def resample(self, belief: Belief, obs: th.Tensor, generator: th.Generator | None = None) -> Belief:
+    def resample(self, belief: Belief, obs: th.Tensor, generator: gen.RandomSource = None) -> Belief:
         """
         Algorithm 1, lines 9-11, for the environments whose resampling is due (:meth:`is_due`): K' particles drawn by
         weight and K − K' proposed by P_φ(o_t, ε); all weights uniform afterwards.
@@ -302,6 +322,11 @@ class ParticleFilter:
         due = self.is_due(belief)
         if not bool(due.any()):
             return belief
+        if isinstance(generator, gen.EnvGenerators) and not bool(due.all()):
+            # per-env generators: only the envs that resample draw, so that no env's noise depends on the others'
+            rows = due.nonzero().squeeze(-1)
+            resampled = self.resample(belief.index_select(rows), observation_rows(obs, rows), generator.subset(due))
+            return belief.index_copy(rows, resampled)
         cached = self._image_feature
         extra = (cached[1],) if cached is not None and cached[0] is obs else ()  # the shared image feature of o_t
         weights, dim = belief.log_weights.exp(), belief.particles.shape[-1]
@@ -324,7 +349,7 @@ class ParticleFilter:
             ancestors = self.resample_scheme(weights, self.n_particles, generator)
             # a random order, so that the first K'_e of the K draws are an unbiased subsample (systematic draws are
             # sorted along the CDF)
-            order = th.rand(ancestors.shape, device=ancestors.device, generator=generator).argsort(dim=1)
+            order = gen.rand(ancestors.shape, generator, ancestors.device).argsort(dim=1)
             ancestors = ancestors.gather(1, order)
             kept = self._rejuvenate(belief.particles.gather(1, ancestors.unsqueeze(-1).expand(-1, -1, dim)), jitter, generator)
             proposals = self.proposer(obs, self.n_proposed, generator, *extra)
@@ -349,11 +374,11 @@ class ParticleFilter:
         return self.resample_jitter * (w * (particles - mean).pow(2)).sum(1, keepdim=True).sqrt()
 
     @staticmethod
-    def _rejuvenate(particles: th.Tensor, scale: th.Tensor | None, generator: th.Generator | None) -> th.Tensor:
+    def _rejuvenate(particles: th.Tensor, scale: th.Tensor | None, generator: gen.RandomSource) -> th.Tensor:
         """The regularised resampling's move: each resampled particle plus a Gaussian kernel draw of std ``scale``."""
         if scale is None:
             return particles
-        noise = th.randn(particles.shape, device=particles.device, dtype=particles.dtype, generator=generator)
+        noise = gen.randn(particles.shape, generator, particles.device, particles.dtype)
         return particles + scale * noise
 
     def is_due(self, belief: Belief) -> th.Tensor:
@@ -362,7 +387,7 @@ class ParticleFilter:
             return rs.effective_sample_size(belief.log_weights) < self.resample_threshold * self.n_particles
         return belief.steps % self.resample_every == 0
 
-    def predict(self, belief: Belief, actions: th.Tensor, generator: th.Generator | None = None) -> Belief:
+    def predict(self, belief: Belief, actions: th.Tensor, generator: gen.RandomSource = None) -> Belief:
         """
         Algorithm 1, line 13: s_{t+1}^k ~ T_ψ(s_t^k, a_t) for every particle.
 
@@ -392,7 +417,7 @@ class ObservedStateFilter:
         self.state_dim = state_dim
         self.lstm_shape = lstm_shape
 
-    def initial_belief(self, n_envs: int, device: th.device, generator: th.Generator | None = None) -> Belief:
+    def initial_belief(self, n_envs: int, device: th.device, generator: gen.RandomSource = None) -> Belief:
         return Belief(
             th.zeros(n_envs, 1, self.state_dim, device=device),
             th.zeros(n_envs, 1, device=device),
@@ -400,7 +425,7 @@ class ObservedStateFilter:
             th.zeros(n_envs, dtype=th.long, device=device),
         )
 
-    def reset(self, belief: Belief, mask: th.Tensor, generator: th.Generator | None = None) -> Belief:
+    def reset(self, belief: Belief, mask: th.Tensor, generator: gen.RandomSource = None) -> Belief:
         return replace(belief, steps=th.where(mask, th.zeros_like(belief.steps), belief.steps))
 
     def update(self, belief: Belief, obs: th.Tensor) -> tuple[Belief, BeliefSummary]:
@@ -419,10 +444,10 @@ class ObservedStateFilter:
         )
         return belief, summary
 
-    def resample(self, belief: Belief, obs: th.Tensor, generator: th.Generator | None = None) -> Belief:
+    def resample(self, belief: Belief, obs: th.Tensor, generator: gen.RandomSource = None) -> Belief:
         return belief
 
-    def predict(self, belief: Belief, actions: th.Tensor, generator: th.Generator | None = None) -> Belief:
+    def predict(self, belief: Belief, actions: th.Tensor, generator: gen.RandomSource = None) -> Belief:
         return replace(belief, steps=belief.steps + 1)
 
 
@@ -440,7 +465,7 @@ class LSTMFilter(ObservedStateFilter):
         super().__init__(top_m, state_dim, (estimator.lstm_layers, estimator.lstm_hidden_size))
         self.estimator = estimator
 
-    def reset(self, belief: Belief, mask: th.Tensor, generator: th.Generator | None = None) -> Belief:
+    def reset(self, belief: Belief, mask: th.Tensor, generator: gen.RandomSource = None) -> Belief:
         fresh = self.initial_belief(belief.n_envs, belief.particles.device)
         m = mask.view(-1, 1, 1)
         return replace(

@@ -12,11 +12,12 @@ from dataclasses import dataclass
 
 import torch as th
 
+from sb3_dualsmc.common import generators as gen
 from sb3_dualsmc.common import resampling as rs
 
-PolicyFn = Callable[[th.Tensor, th.Tensor, th.Generator | None], tuple[th.Tensor, th.Tensor]]
+PolicyFn = Callable[[th.Tensor, th.Tensor, gen.RandomSource], tuple[th.Tensor, th.Tensor]]
 """(top states (B, M, D), belief mean (B, D), generator) -> (actions (B, A), log π (B,))"""
-ModelFn = Callable[[th.Tensor, th.Tensor, th.Generator | None], tuple[th.Tensor, th.Tensor]]
+ModelFn = Callable[[th.Tensor, th.Tensor, gen.RandomSource], tuple[th.Tensor, th.Tensor]]
 """(states (B, M, D), actions (B, 1, A), generator) -> (next states (B, M, D), rewards (B, M))"""
 ValueFn = Callable[[th.Tensor, th.Tensor], th.Tensor]
 """(states (B, M, D), actions (B, 1, A)) -> Q (B, M)"""
@@ -85,7 +86,7 @@ class SMCPlanner:
         model: ModelFn,
         value: ValueFn,
         deterministic: bool = False,
-        generator: th.Generator | None = None,
+        generator: gen.RandomSource = None,
         record_trajectories: bool = False,
         entropy_coef: float | th.Tensor = 1.0,
         particle_independent: bool = False,
@@ -167,14 +168,14 @@ class SMCPlanner:
         if deterministic:
             chosen = log_w.argmax(-1)
         else:
-            chosen = th.multinomial(log_w.exp(), 1, generator=generator).squeeze(-1)  # line 15
+            chosen = gen.multinomial(log_w.exp(), 1, generator).squeeze(-1)  # line 15
         actions = first_action[th.arange(n_envs, device=top_states.device), chosen]
         if record_trajectories:  # after the draw, and on a saved RNG state, so that recording changes no later draw
             path.append(self._successors_without_draws(model, s_flat, a_flat, generator).view(n_envs, n, top_m, state_dim))
         return PlanResult(actions, first_action, log_w, th.stack(path, dim=2) if path else None, chosen)
 
     @staticmethod
-    def _successors_without_draws(model: ModelFn, states: th.Tensor, actions: th.Tensor, generator: th.Generator | None):
+    def _successors_without_draws(model: ModelFn, states: th.Tensor, actions: th.Tensor, generator: gen.RandomSource):
         """T's successors of the last planning step (for the recorded trajectories), leaving the RNG as it was."""
         if generator is not None:
             saved = generator.get_state()

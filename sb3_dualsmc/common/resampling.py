@@ -15,6 +15,8 @@ import math
 
 import torch as th
 
+from sb3_dualsmc.common import generators as gen
+
 
 def normalize_log_weights(log_weights: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     """
@@ -41,14 +43,14 @@ def effective_sample_size(log_weights: th.Tensor) -> th.Tensor:
     return th.exp(-th.logsumexp(2.0 * log_weights, dim=-1))
 
 
-def multinomial(weights: th.Tensor, n: int, generator: th.Generator | None = None) -> th.Tensor:
+def multinomial(weights: th.Tensor, n: int, generator: gen.RandomSource = None) -> th.Tensor:
     """Multinomial resampling: n independent draws per row, with replacement."""
-    return th.multinomial(weights, n, replacement=True, generator=generator)
+    return gen.multinomial(weights, n, generator)
 
 
-def systematic(weights: th.Tensor, n: int, generator: th.Generator | None = None) -> th.Tensor:
+def systematic(weights: th.Tensor, n: int, generator: gen.RandomSource = None) -> th.Tensor:
     """Systematic resampling: one uniform offset per row, n evenly spaced points through the weights' CDF."""
-    offset = th.rand(weights.shape[0], 1, device=weights.device, dtype=weights.dtype, generator=generator)
+    offset = gen.rand((weights.shape[0], 1), generator, weights.device, weights.dtype)
     points = (th.arange(n, device=weights.device, dtype=weights.dtype).unsqueeze(0) + offset) / n
     cdf = th.cumsum(weights, dim=-1)
     cdf[:, -1] = 1.0

@@ -20,6 +20,7 @@ from stable_baselines3.common.vec_env import unwrap_vec_normalize
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_dualsmc.common import generators as gen
 from sb3_dualsmc.common.allocator import retain_freed_memory
 from sb3_dualsmc.common.buffers import BeliefDictReplayBuffer, BeliefReplayBuffer
 from sb3_dualsmc.common.networks import Observation, observation_batch_size, reduced_precision_copy, refresh_copy
@@ -39,8 +40,8 @@ SelfDualSMC = TypeVar("SelfDualSMC", bound="DualSMC")
 PROPOSER_LOSSES = ("adversarial", "l2", "density", "none")
 PLANNERS = ("dualsmc", "smcp", "pi_smcp")
 
-#: Seed of the private generator that makes ``predict(..., deterministic=True)`` a function of (obs, state); each call
-#: mixes it with the belief's filter steps (:func:`deterministic_generator`).
+#: Seed of the private generators that make ``predict(..., deterministic=True)`` a function of (obs, state); each env
+#: mixes it with its belief's filter steps (:func:`deterministic_generator`).
 DETERMINISTIC_SEED = 0
 #: With ``mixed_precision``, the planner runs its hidden layers in bfloat16 from this many rows (n_envs × N × M) on:
 #: below it, one env's 90-row matmuls are faster in float32 (measured in benchmarks/speed.py, docs/results.md)
@@ -132,20 +133,21 @@ def cpu_has_amx_bf16() -> bool:
         return False
 
 
-def deterministic_generator(steps: np.ndarray, device: th.device | str) -> th.Generator:
+def deterministic_generator(steps: np.ndarray, device: th.device | str) -> gen.EnvGenerators:
     """
-    The generator of one deterministic ``predict`` call: seeded by :data:`DETERMINISTIC_SEED` and the filter steps of
-    the belief it starts from (0 for a new episode), so that the action is a function of (observation, state) and yet
-    successive steps of an episode draw fresh noise. (One fixed seed for every call would give each particle slot the
-    same transition noise at every step: between two resamplings it would add up linearly, not as a random walk.)
-    For a batch of envs it is one generator seeded by all their steps, drawing the batch's noise in one go: the batch's
-    actions are a function of its (observations, states), each env's only together with the others'.
+    The generators of one deterministic ``predict`` call, one per env: env e's is seeded by :data:`DETERMINISTIC_SEED`
+    and the filter steps of its belief (0 for a new episode), so that its action is a function of its own (observation,
+    state) and yet successive steps of an episode draw fresh noise. (One fixed seed for every call would give each
+    particle slot the same transition noise at every step: between two resamplings it would add up linearly, not as a
+    random walk.) Each env draws its noise from its own generator (:class:`~sb3_dualsmc.common.generators.EnvGenerators`),
+    so an env's action does not depend on the envs beside it in the batch.
 
     :param steps: filter steps of each env's belief, shape (n_envs,)
-    :param device: where the generator draws
+    :param device: where the generators draw
     """
-    seed = np.random.SeedSequence([DETERMINISTIC_SEED, *np.asarray(steps, dtype=np.int64).tolist()]).generate_state(1)[0]
-    return th.Generator(device=device).manual_seed(int(seed))
+    steps = np.asarray(steps).ravel()
+    seeds = [np.random.SeedSequence([DETERMINISTIC_SEED, int(step)]).generate_state(1)[0] for step in steps]
+    return gen.EnvGenerators.seeded(seeds, device)
 
 
 class DualSMC(OffPolicyAlgorithm):
@@ -804,7 +806,7 @@ class DualSMC(OffPolicyAlgorithm):
         return top1.squeeze(-2), top1.expand_as(top_states)
 
     def _plan(
-        self, summary: BeliefSummary, deterministic: bool, generator: th.Generator | None = None, record: bool = False
+        self, summary: BeliefSummary, deterministic: bool, generator: gen.RandomSource = None, record: bool = False
     ) -> PlanResult:
         # Hidden layers in bfloat16 when the batch is large enough for AMX to pay (several envs); outputs stay float32
         n_envs, top_m = summary.top_states.shape[:2]
@@ -817,7 +819,7 @@ class DualSMC(OffPolicyAlgorithm):
         with th.no_grad(), th.autocast(self.device.type, dtype=self._autocast_dtype or th.float32, enabled=use_bf16):
             return self._plan_batch(summary, deterministic, generator, record, actor, transition, critic)
 
-    def _uses_gemm_template(self, generator: th.Generator | None, record: bool) -> bool:
+    def _uses_gemm_template(self, generator: gen.RandomSource, record: bool) -> bool:
         """Whether a plan runs compiled with inductor's C++ GEMM template on bfloat16 copies (``compile_planner``)."""
         return (
             self.compile_planner == "max-autotune"
@@ -827,7 +829,7 @@ class DualSMC(OffPolicyAlgorithm):
             and not record
         )
 
-    def _filter_transition(self, states: th.Tensor, actions: th.Tensor, generator: th.Generator | None) -> th.Tensor:
+    def _filter_transition(self, states: th.Tensor, actions: th.Tensor, generator: gen.RandomSource) -> th.Tensor:
         """
         The filter's prediction s' ~ T_ψ(s, a) (Algorithm 1, line 13). With ``compile_filter`` and the planner's C++
         GEMM template (``compile_planner="max-autotune"``), compiled in the same way on the planner's bfloat16 copy of
@@ -841,7 +843,7 @@ class DualSMC(OffPolicyAlgorithm):
         with th.no_grad(), th.autocast(self.device.type, dtype=th.bfloat16):
             return self._compiled_transition(transition, states, actions)
 
-    def _plan_function(self, generator: th.Generator | None, record: bool) -> Callable[..., PlanResult]:
+    def _plan_function(self, generator: gen.RandomSource, record: bool) -> Callable[..., PlanResult]:
         """The planner's ``plan``, compiled (``compile_planner``) where it draws from the global RNG and records nothing."""
         if not self.compile_planner or generator is not None or record:
             return self.planner.plan
@@ -861,7 +863,7 @@ class DualSMC(OffPolicyAlgorithm):
         self,
         summary: BeliefSummary,
         deterministic: bool,
-        generator: th.Generator | None,
+        generator: gen.RandomSource,
         record: bool,
         actor: nn.Module,
         transition: nn.Module,
@@ -1397,9 +1399,8 @@ class DualSMC(OffPolicyAlgorithm):
         :param episode_start: (n,) booleans, True where a new episode starts (its belief restarts from the prior)
         :param deterministic: make the action a function of (observation, state): the filter's and the planner's
             noise come from a generator seeded by a fixed seed and the belief's filter steps
-            (:func:`deterministic_generator`), and the highest-weight trajectory is executed. One generator serves
-            the whole batch, so for n > 1 the actions are a function of the batch's observations and states: the same
-            batch gives the same actions, but an env's action can change with the envs beside it
+            (:func:`deterministic_generator`), and the highest-weight trajectory is executed. Each env draws from
+            its own generator, so an env's action is the one it would get alone, whatever envs are beside it
         :return: the action (unscaled to the action space) and the next belief state
         """
         obs, vectorized = self._check_observation(observation)
