@@ -131,8 +131,9 @@ def evaluate_pomdp(
         actions, the filter's and the planner's noise), so that a stochastic evaluation is reproducible; the caller's
         RNG state is restored afterwards. None: the agent draws from the RNG as it stands. The batch's draws from
         it interleave, so stochastic results depend on ``batch_size`` too. (A deterministic DualSMC ``predict``
-        gives each env its own generator, seeded by its belief: an episode's result does not depend on the episodes
-        beside it, to float rounding of the batched products.)
+        gives each env its own generator, seeded by its belief, so no episode's noise depends on the episodes beside
+        it; the batched products' float rounding does, and the planner can amplify it into another action some steps
+        later, so an exact repetition needs the same ``batch_size``.)
     """
     for name, value in (("n_episodes", n_episodes), ("batch_size", batch_size)):
         if not isinstance(value, int | np.integer) or value < 1:

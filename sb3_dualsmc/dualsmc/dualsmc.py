@@ -140,7 +140,7 @@ def deterministic_generator(steps: np.ndarray, device: th.device | str) -> gen.E
     state) and yet successive steps of an episode draw fresh noise. (One fixed seed for every call would give each
     particle slot the same transition noise at every step: between two resamplings it would add up linearly, not as a
     random walk.) Each env draws its noise from its own generator (:class:`~sb3_dualsmc.common.generators.EnvGenerators`),
-    so an env's action does not depend on the envs beside it in the batch.
+    so an env's noise does not depend on the envs beside it in the batch.
 
     :param steps: filter steps of each env's belief, shape (n_envs,)
     :param device: where the generators draw
@@ -1400,7 +1400,8 @@ class DualSMC(OffPolicyAlgorithm):
         :param deterministic: make the action a function of (observation, state): the filter's and the planner's
             noise come from a generator seeded by a fixed seed and the belief's filter steps
             (:func:`deterministic_generator`), and the highest-weight trajectory is executed. Each env draws from
-            its own generator, so an env's action is the one it would get alone, whatever envs are beside it
+            its own generator, so an env's noise does not depend on the envs beside it (the batched products' float
+            rounding does, which the planner can amplify over an episode)
         :return: the action (unscaled to the action space) and the next belief state
         """
         obs, vectorized = self._check_observation(observation)
