@@ -174,6 +174,24 @@ def test_deterministic_predict_of_an_env_does_not_depend_on_the_envs_beside_it(v
     assert not np.allclose(batch_state[0][0], batch_state[0][2])
 
 
+def test_recording_plans_leaves_the_per_env_deterministic_draws_as_they_were() -> None:
+    # recording draws one more T step per env for the plot, on saved states of every env's generator
+    model = tiny_model(planning_horizon=3)
+    envs = [gym.make(ENV_ID) for _ in range(2)]
+    first_obs = np.stack([env.reset(seed=seed)[0] for env, seed in zip(envs, (6, 7), strict=True)])
+    runs = []
+    for record in (False, True):
+        model.record_plans = record
+        obs, state, actions = first_obs, None, []
+        for _ in range(3):
+            action, state = model.predict(obs, state=state, deterministic=True)
+            actions.append(action)
+            obs = obs + 0.01  # the same observations in both runs
+        runs.append(np.stack(actions))
+    assert model.last_plan.trajectories is not None
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
 def test_save_load_gives_the_same_deterministic_predictions(tmp_path) -> None:
     model = tiny_model()
     model.learn(60)
