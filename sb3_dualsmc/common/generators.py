@@ -1,12 +1,13 @@
 """
 Random draws from one torch generator, or from one generator per env of a batch.
 
-``predict(..., deterministic=True)`` must give each env the action that env would get alone, whatever envs sit beside
-it in the batch. One generator for the batch cannot: the noise an env draws depends on how many numbers the envs
-before it drew. :class:`EnvGenerators` holds one generator per env and splits every draw along its leading dimension
+``predict(..., deterministic=True)`` must give each env the noise that env would draw alone, whatever envs sit
+beside it in the batch. One generator for the batch cannot: the noise an env draws depends on how many numbers the
+envs before it drew. :class:`EnvGenerators` holds one generator per env and splits every draw along its leading dimension
 into n_envs equal, env-major chunks, each drawn from its env's generator; env e's noise is then a function of its own
 generator alone. The filter's and the planner's tensors are env-major throughout ((n_envs, K, D), (n_envs · N, M, D)),
-so every draw site splits the same way.
+so every draw site splits the same way. (The batched products still round differently at another batch size, which
+the planner can amplify over an episode: see ``benchmarks/batch_independence.py``.)
 
 The functions below take ``generator`` as ``th.Generator | EnvGenerators | None`` (None: the global RNG) and draw
 with torch's own functions, so that one generator (or None) draws exactly what torch would.
