@@ -82,10 +82,16 @@ def machine(library: str = "torch") -> str:
 
 
 def run_stamp(seed: int) -> dict[str, Any]:
-    """What a speed figure was measured on: the machine, torch's intra-op threads, the seed, the date and time."""
+    """
+    What a speed figure was measured on: the machine, torch's intra-op threads, the seed, the date and time, and the
+    code (package version, git commit and whether tracked files had changes; since session 26).
+    """
     import torch as th
 
-    return {"machine": machine(), "threads": th.get_num_threads(), "seed": seed, "date": time.strftime("%Y-%m-%d %H:%M")}
+    from sb3_dualsmc.version import code_version
+
+    stamp = {"machine": machine(), "threads": th.get_num_threads(), "seed": seed, "date": time.strftime("%Y-%m-%d %H:%M")}
+    return {**stamp, "code": code_version()}
 
 
 def write_labelled(results: dict[str, Any], label: str, out: str | Path, width: int = 20) -> None:

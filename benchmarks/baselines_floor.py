@@ -99,6 +99,7 @@ def main() -> None:
 
     from sb3_dualsmc import zoo
     from sb3_dualsmc.common.evaluation import VALIDATION_SEED_OFFSET, FrameStackAgent, evaluate_pomdp
+    from sb3_dualsmc.version import code_version
 
     config = {**zoo.config_entry(args.algo, args.env, ROOT / "zoo_configs"), **json.loads(args.kwargs)}
     n_timesteps = int(config.pop("n_timesteps"))
@@ -176,6 +177,7 @@ def main() -> None:
         "threads": args.threads,
         "curve_episodes": args.curve_episodes,
         "curve_seed_offset": VALIDATION_SEED_OFFSET,
+        "code": code_version(),
         "curve": curve,
     }
 

@@ -118,6 +118,7 @@ def main() -> None:
     from sb3_dualsmc import DualSMC, zoo
     from sb3_dualsmc.common.callbacks import HyperparameterSchedule
     from sb3_dualsmc.common.evaluation import HELD_OUT_SEED_OFFSET, VALIDATION_SEED_OFFSET, evaluate_pomdp
+    from sb3_dualsmc.version import code_version
 
     wrapper = FullyObserved if args.full_observation else None
 
@@ -165,6 +166,7 @@ def main() -> None:
             "machine": machine(),
             "bf16": model._autocast_dtype is not None,
             "schedule": json.loads(args.schedule),  # as given to this part (the zoo entry's runs only through it)
+            "code": code_version(),
         }
     )
     curve_seeds = record.get("curve_seed_offset", HELD_OUT_SEED_OFFSET)

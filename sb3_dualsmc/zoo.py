@@ -34,6 +34,8 @@ import yaml
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
+from sb3_dualsmc.version import code_version
+
 #: The algorithm's name in the zoo's tables (``--algo dualsmc``).
 ALGO = "dualsmc"
 #: The package's RL-Zoo hyperparameter files (``zoo_configs/<algo>.yml``).
@@ -824,6 +826,7 @@ def evaluate(argv: Sequence[str], prog: str = "sb3-dualsmc evaluate") -> dict[st
         "seed_offset": args.seed_offset,
         "eval_batch_size": args.eval_batch_size,
         "agent_seed": args.agent_seed,
+        "code": code_version(),
         "results": {name: result.to_dict() for name, result in results.items()},
     }
     if args.json:
@@ -929,6 +932,7 @@ def multi_seed(argv: Sequence[str], prog: str = "sb3-dualsmc multi-seed") -> dic
         "seed_offset": args.seed_offset,
         "eval_batch_size": args.eval_batch_size,
         "agent_seed": args.agent_seed,
+        "code": code_version(),
         "model": "best_model" if args.load_best else "final",
         "train_args": list(train_argv),
         "aggregate": aggregate,

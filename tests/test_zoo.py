@@ -21,6 +21,7 @@ import pytest
 import yaml
 
 from sb3_dualsmc import DualSMC, zoo
+from sb3_dualsmc.version import code_version
 
 ENV_ID = "FloorPositioning-v0"
 REPO = Path(__file__).resolve().parents[1]
@@ -121,6 +122,7 @@ def test_train_then_enjoy_and_evaluate_from_the_log_folder(tmp_path: Path) -> No
     evaluate = run("evaluate", "--env", ENV_ID, "-f", str(logs), "--load-best", "--episodes", "6", "--json", str(out))
     report = json.loads(out.read_text())
     assert report["model"] == str(run_dir / "best_model.zip")
+    assert report["code"] == code_version()  # the package version and the checkout's commit behind the figures
     assert set(report["results"]) == {"stochastic", "deterministic"}
     for mode, result in report["results"].items():
         assert result["n_episodes"] == 6 and len(result["episode_lengths"]) == 6
