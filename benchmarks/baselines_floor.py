@@ -52,6 +52,7 @@ class WallClockBudget(BaseCallback):
     step. An on-policy one (``rollout_boundary``, RecurrentPPO) finishes the rollout it is collecting and that
     rollout's update, and stops at the first step of the next rollout (which ``collect_rollouts`` drops): a chunk then
     loses one step per env instead of the partly collected rollout (up to ``n_steps``), as it did until session 26.
+    Either way the model is handed the env's observation after the dropped step (:meth:`_keep_last_step`).
     """
 
     def __init__(self, seconds: float, rollout_boundary: bool = False) -> None:
@@ -67,9 +68,25 @@ class WallClockBudget(BaseCallback):
         self.over = time.perf_counter() - self.start >= self.seconds
 
     def _on_step(self) -> bool:
-        if self.rollout_boundary:
-            return not self.over
-        return time.perf_counter() - self.start < self.seconds
+        go_on = not self.over if self.rollout_boundary else time.perf_counter() - self.start < self.seconds
+        if not go_on:
+            self._keep_last_step()
+        return go_on
+
+    def _keep_last_step(self) -> None:
+        """
+        SB3's ``collect_rollouts`` returns on a False before it records the step the env has just taken, so the next
+        chunk would start from the observation before it. Hand the model that step's observation (on-policy, also its
+        episode starts and LSTM state), so that the next chunk continues from where the env is; the one transition is
+        still not stored.
+        """
+        model, new_obs = self.model, self.locals["new_obs"]
+        model._last_obs = new_obs
+        if getattr(model, "_vec_normalize_env", None) is None and hasattr(model, "_last_original_obs"):
+            model._last_original_obs = new_obs
+        model._last_episode_starts = self.locals["dones"]
+        if "lstm_states" in self.locals:
+            model._last_lstm_states = self.locals["lstm_states"]
 
 
 def main() -> None:

@@ -77,3 +77,17 @@ def test_the_wall_clock_budget_stops_an_on_policy_run_between_rollouts(monkeypat
         assert (model._n_updates, model.num_timesteps) == (2, 33)
     else:  # stopped in the middle of the second rollout, whose steps are never trained on
         assert model._n_updates == 1 and 16 < model.num_timesteps < 32
+    # the next chunk continues from the env's observation after the dropped step, not the one before it
+    np.testing.assert_array_equal(model._last_obs, model.env.buf_obs[None])
+
+
+def test_an_off_policy_chunk_hands_the_model_the_envs_last_observation(monkeypatch) -> None:
+    import baselines_floor
+    from stable_baselines3 import SAC
+
+    model = SAC("MlpPolicy", _env(0), learning_starts=5, buffer_size=200, batch_size=8, seed=0)
+    monkeypatch.setattr(baselines_floor.time, "perf_counter", lambda: float(model.num_timesteps))
+    model.learn(10_000, callback=baselines_floor.WallClockBudget(12))
+    assert model.num_timesteps == 12 and model.replay_buffer.pos == 11  # the 12th step is not stored
+    np.testing.assert_array_equal(model._last_obs, model.env.buf_obs[None])
+    np.testing.assert_array_equal(model._last_original_obs, model.env.buf_obs[None])
