@@ -28,25 +28,25 @@ import numpy as np
 from _results import load_result  # benchmarks/_results.py (the script's folder is on sys.path)
 
 
-def load_curve(path: str) -> dict[int, float]:
-    """env steps -> success rate of one run's curve."""
-    return {int(point["env_steps"]): float(point["success_rate"]) for point in load_result(path)["curve"]}
+def load_curve(record: dict) -> dict[int, float]:
+    """env steps -> success rate of one run's curve (its result record)."""
+    return {int(point["env_steps"]): float(point["success_rate"]) for point in record["curve"]}
 
 
 def validation_episodes(
-    paths: list[str], steps: list[int], default_episodes: int, allow_different: bool = False
+    records: dict[str, dict], steps: list[int], default_episodes: int, allow_different: bool = False
 ) -> dict[int, int]:
     """
-    Check that every run's curve points were measured on the same validation episodes, and return the number of
-    episodes behind each point (env steps -> n). The episodes are seeds ``curve_seed_offset + i`` (runs that do not
-    record the offset used the held-out seeds, as ``floor_positioning.py`` assumes on resuming them); the points'
-    ``eval_episodes`` (recorded since session 26) must agree, and ``default_episodes`` stands in where none is
-    recorded. Runs on different episodes are not paired: their difference carries the episodes' sampling noise as
-    well as the seeds'. That is refused, naming the runs, unless ``allow_different`` (then printed as a warning).
+    Check that every run's curve points (``records``: path -> result record) were measured on the same validation
+    episodes, and return the number of episodes behind each point (env steps -> n). The episodes are seeds
+    ``curve_seed_offset + i`` (runs that do not record the offset used the held-out seeds, as ``floor_positioning.py``
+    assumes on resuming them); the points' ``eval_episodes`` (recorded since session 26) must agree, and
+    ``default_episodes`` stands in where none is recorded. Runs on different episodes are not paired: their
+    difference carries the episodes' sampling noise as well as the seeds'. That is refused, naming the runs, unless
+    ``allow_different`` (then printed as a warning).
     """
     from sb3_dualsmc.common.evaluation import HELD_OUT_SEED_OFFSET
 
-    records = {path: load_result(path) for path in paths}
     offsets = {path: record.get("curve_seed_offset", HELD_OUT_SEED_OFFSET) for path, record in records.items()}
     if len(set(offsets.values())) > 1:
         message = f"the runs' curves were measured on different validation episodes (curve_seed_offset): {offsets}"
@@ -98,11 +98,14 @@ def main() -> None:
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
 
-    groups = {label: [load_curve(p) for p in paths] for label, paths in zip(args.labels, (args.a, args.b), strict=True)}
+    records = {path: load_result(path) for path in [*args.a, *args.b]}
+    groups = {
+        label: [load_curve(records[p]) for p in paths] for label, paths in zip(args.labels, (args.a, args.b), strict=True)
+    }
     steps = [s for s in range(args.every, args.up_to + 1, args.every) if all(s in c for g in groups.values() for c in g)]
     if not steps:
         raise SystemExit("no curve point common to every run at the requested steps")
-    episodes = validation_episodes([*args.a, *args.b], steps, args.eval_episodes, args.allow_different_episodes)
+    episodes = validation_episodes(records, steps, args.eval_episodes, args.allow_different_episodes)
     rows = []
     header = f"{'env steps':>9} | " + " | ".join(f"{label} (runs; mean ± sd)" for label in groups) + " | B − A ± se"
     print(header)

@@ -14,6 +14,8 @@ with torch's own functions, so that one generator (or None) draws exactly what t
 """
 
 from collections.abc import Callable, Sequence
+from functools import partial
+from typing import Any
 
 import torch as th
 
@@ -67,30 +69,27 @@ def _split(rows: int, generator: EnvGenerators) -> int:
     return rows // len(generator)
 
 
-def _per_env(shape: Sequence[int], generator: EnvGenerators, draw: Callable[..., th.Tensor]) -> th.Tensor:
+def _draw(torch_draw: Callable[..., th.Tensor], shape: Sequence[int], generator: RandomSource, **kwargs: Any) -> th.Tensor:
+    """``torch_draw(shape, generator=..., **kwargs)``, split into one env-major chunk per env for :class:`EnvGenerators`."""
+    if not isinstance(generator, EnvGenerators):
+        return torch_draw(tuple(shape), generator=generator, **kwargs)
     rows = _split(int(shape[0]), generator)
-    return th.cat([draw((rows, *shape[1:]), g) for g in generator.generators])
+    return th.cat([torch_draw((rows, *shape[1:]), generator=g, **kwargs) for g in generator.generators])
 
 
 def randn(shape: Sequence[int], generator: RandomSource, device: th.device | str, dtype: th.dtype | None = None) -> th.Tensor:
     """Standard normal draws of ``shape`` (as :func:`torch.randn`)."""
-    if isinstance(generator, EnvGenerators):
-        return _per_env(shape, generator, lambda s, g: th.randn(s, device=device, dtype=dtype, generator=g))
-    return th.randn(tuple(shape), device=device, dtype=dtype, generator=generator)
+    return _draw(th.randn, shape, generator, device=device, dtype=dtype)
 
 
 def rand(shape: Sequence[int], generator: RandomSource, device: th.device | str, dtype: th.dtype | None = None) -> th.Tensor:
     """Uniform draws on [0, 1) of ``shape`` (as :func:`torch.rand`)."""
-    if isinstance(generator, EnvGenerators):
-        return _per_env(shape, generator, lambda s, g: th.rand(s, device=device, dtype=dtype, generator=g))
-    return th.rand(tuple(shape), device=device, dtype=dtype, generator=generator)
+    return _draw(th.rand, shape, generator, device=device, dtype=dtype)
 
 
 def randint(high: int, shape: Sequence[int], generator: RandomSource, device: th.device | str) -> th.Tensor:
     """Integers uniform on [0, high) of ``shape`` (as :func:`torch.randint`)."""
-    if isinstance(generator, EnvGenerators):
-        return _per_env(shape, generator, lambda s, g: th.randint(high, s, device=device, generator=g))
-    return th.randint(high, tuple(shape), device=device, generator=generator)
+    return _draw(partial(th.randint, high), shape, generator, device=device)
 
 
 def multinomial(probs: th.Tensor, n: int, generator: RandomSource, replacement: bool = True) -> th.Tensor:

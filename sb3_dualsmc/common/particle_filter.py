@@ -233,9 +233,8 @@ class ParticleFilter:
         if isinstance(generator, gen.EnvGenerators):  # only the restarting envs draw: no env's noise depends on another's
             restart = mask.nonzero().squeeze(-1)
             drawn = self.initial_belief(restart.numel(), belief.particles.device, generator.subset(mask))
-            fresh = belief.index_copy(restart, drawn)
-        else:
-            fresh = self.initial_belief(belief.n_envs, belief.particles.device, generator)
+            return belief.index_copy(restart, drawn)
+        fresh = self.initial_belief(belief.n_envs, belief.particles.device, generator)
         m = mask.view(-1, 1, 1)
         return Belief(
             th.where(m, fresh.particles, belief.particles),
