@@ -1,11 +1,13 @@
 """
-Does a deterministic held-out episode depend on the episodes evaluated beside it?
+Does a held-out episode depend on the episodes evaluated beside it?
 
     python benchmarks/batch_independence.py [--model PATH] [--episodes 200] [--batch-sizes 1 10 50] [--threads 1]
-        [--out benchmarks/results/batch_independence.json]
+        [--mode deterministic|stochastic] [--agent-seed 0] [--out benchmarks/results/batch_independence.json]
 
-Runs the same ``--episodes`` held-out episodes of FloorPositioning-v0 deterministically (``evaluate_pomdp``) once per
-batch size and compares each episode's length and success with the first batch size's. Since session 26 each env's
+Runs the same ``--episodes`` held-out episodes of FloorPositioning-v0 (``evaluate_pomdp``) once per batch size and
+compares each episode's length and success with the first batch size's. ``--mode stochastic`` acts stochastically
+with ``agent_seed=--agent-seed``: since session 27 each episode then draws from a generator seeded by (agent seed,
+episode index), where before all episodes drew from torch's global RNG in turn. Since session 26 each env's
 filter and planner noise comes from its own generator (``DualSMC.predict``), so any episode that still differs does so
 through the float rounding of the batched products, which differs between batch sizes and which the planner can
 amplify; with one generator for the whole batch (before), almost every episode changed with the batch size. The
@@ -32,6 +34,8 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 10, 50])
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--mode", choices=["deterministic", "stochastic"], default="deterministic")
+    parser.add_argument("--agent-seed", type=int, default=0, help="evaluate_pomdp's agent_seed (stochastic mode)")
     parser.add_argument("--out", default=str(RESULTS_DIR / "batch_independence.json"))
     args = parser.parse_args()
     th.set_num_threads(args.threads)
@@ -45,7 +49,16 @@ def main() -> None:
     runs = {}
     for batch_size in args.batch_sizes:
         start = time.perf_counter()
-        result = evaluate_pomdp(model, args.env, n_episodes=args.episodes, deterministic=True, batch_size=batch_size)
+        deterministic = args.mode == "deterministic"
+        agent_seed = None if deterministic else args.agent_seed
+        result = evaluate_pomdp(
+            model,
+            args.env,
+            n_episodes=args.episodes,
+            deterministic=deterministic,
+            batch_size=batch_size,
+            agent_seed=agent_seed,
+        )
         runs[batch_size] = {
             "success_rate": result.success_rate,
             "mean_steps": result.mean_steps,
@@ -57,7 +70,7 @@ def main() -> None:
     reference = args.batch_sizes[0]
     ref_lengths = np.array(runs[reference]["episode_lengths"])
     ref_successes = np.array(runs[reference]["episode_successes"])
-    print(f"{args.episodes} held-out episodes, deterministic, against batch size {reference}")
+    print(f"{args.episodes} held-out episodes, {args.mode}, against batch size {reference}")
     print(f"{'batch':>5} | success | steps | same length | same outcome | seconds")
     for batch_size, run in runs.items():
         same_length = int((np.array(run["episode_lengths"]) == ref_lengths).sum())
@@ -68,6 +81,7 @@ def main() -> None:
             f"{same_length:>5} / {args.episodes} | {same_outcome:>6} / {args.episodes} | {run['seconds']:7.1f}"
         )
     record = {"model": args.model, "env": args.env, "episodes": args.episodes, "reference_batch_size": reference}
+    record.update(mode=args.mode, agent_seed=None if args.mode == "deterministic" else args.agent_seed)
     record.update(runs=runs, **run_stamp(0))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(record, indent=1) + "\n")

@@ -747,7 +747,11 @@ def _add_evaluation_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eval-batch-size", type=int, default=50, help="episodes run side by side")
     parser.add_argument("--seed-offset", type=int, default=HELD_OUT_SEED_OFFSET, help="seed of the first held-out episode")
     parser.add_argument(
-        "--agent-seed", type=int, default=0, help="seed of the agent's torch RNG (stochastic acting, filter noise)"
+        "--agent-seed",
+        type=int,
+        default=0,
+        help="seed of the agent's draws (stochastic acting, filter noise): a generator per episode for DualSMC, "
+        "torch's global RNG for other agents",
     )
     parser.add_argument("--json", help="write the results to this JSON file")
 

@@ -174,6 +174,64 @@ def test_deterministic_predict_of_an_env_does_not_depend_on_the_envs_beside_it(v
     assert not np.allclose(batch_state[0][0], batch_state[0][2])
 
 
+@pytest.mark.parametrize(
+    "variant",
+    [{}, {"planner": "pi_smcp"}, {"proposer_decay": 0.9, "resample_jitter": 0.5, "resampling": "systematic"}],
+    ids=["dualsmc", "pi_smcp", "decay_jitter_systematic"],
+)
+def test_stochastic_predict_on_per_env_generators_does_not_depend_on_the_envs_beside_it(variant: dict) -> None:
+    # the caller keeps one generator per env over its episode: batched, an env draws the noise it draws alone, a
+    # restarting env gets a fresh generator, and torch's global RNG is not touched
+    from sb3_dualsmc.common.generators import EnvGenerators
+
+    model = tiny_model(**variant)
+    envs = [gym.make(ENV_ID) for _ in range(3)]
+    obs = [env.reset(seed=seed)[0] for env, seed in zip(envs, (1, 2, 3), strict=True)]
+    batch_gens = EnvGenerators.seeded([11, 12, 13], "cpu")
+    alone_gens = [EnvGenerators.seeded([seed], "cpu") for seed in (11, 12, 13)]
+    alone = [None] * 3
+    batch_state = None
+    th.manual_seed(0)
+    rng_before = th.get_rng_state()
+    for step in range(4):
+        starts = np.array([step == 0, step in (0, 1), step == 0])  # env 1 restarts at step 1, on a new generator
+        if step == 1:
+            batch_gens.generators[1] = th.Generator().manual_seed(99)
+            alone_gens[1] = EnvGenerators.seeded([99], "cpu")
+        batch_actions, batch_state = model.predict(
+            np.stack(obs), state=batch_state, episode_start=starts, generator=batch_gens
+        )
+        for e in range(3):
+            start_e = starts[e : e + 1]
+            action_e, alone[e] = model.predict(obs[e][None], state=alone[e], episode_start=start_e, generator=alone_gens[e])
+            np.testing.assert_allclose(batch_actions[e], action_e[0], rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(batch_state[0][e], alone[e][0][0], rtol=1e-5, atol=1e-6)
+        obs = [env.step(a)[0] for env, a in zip(envs, batch_actions, strict=True)]
+    assert th.equal(th.get_rng_state(), rng_before)
+    # stochastic, not the deterministic draws: another seed for env 0 gives another action
+    other = EnvGenerators.seeded([21, 12, 13], "cpu")
+    fresh = [EnvGenerators.seeded([seed], "cpu") for seed in (11, 21)]
+    first = [model.predict(obs[0][None], generator=g)[0] for g in fresh]
+    assert not np.allclose(first[0], first[1])
+    assert model.predict(np.stack(obs), generator=other)[0].shape == (3, 2)
+
+
+def test_predict_rejects_a_generator_it_cannot_use() -> None:
+    from sb3_dualsmc.common.generators import EnvGenerators
+
+    model = tiny_model()
+    obs = np.stack([gym.make(ENV_ID).reset(seed=s)[0] for s in (0, 1)])
+    with pytest.raises(ValueError, match="3 generators for a batch of 2 envs"):
+        model.predict(obs, generator=EnvGenerators.seeded([1, 2, 3], "cpu"))
+    with pytest.raises(ValueError, match="only for stochastic actions"):
+        model.predict(obs, deterministic=True, generator=EnvGenerators.seeded([1, 2], "cpu"))
+    with pytest.raises(TypeError, match=r"torch\.Generator or an EnvGenerators, got int"):
+        model.predict(obs, generator=3)
+    # one plain generator for the whole batch is allowed: the same seed gives the same actions
+    runs = [model.predict(obs, generator=th.Generator().manual_seed(5))[0] for _ in range(2)]
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
 def test_recording_plans_leaves_the_per_env_deterministic_draws_as_they_were() -> None:
     # recording draws one more T step per env for the plot, on saved states of every env's generator
     model = tiny_model(planning_horizon=3)

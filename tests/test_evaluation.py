@@ -210,6 +210,38 @@ def test_a_seeded_stochastic_evaluation_repeats_and_leaves_the_callers_rng_alone
     assert unseeded[0].rmse_per_step != unseeded[1].rmse_per_step  # the RNG as it stands: two different draws
 
 
+def test_a_seeded_stochastic_dualsmc_evaluation_gives_each_episode_its_own_draws() -> None:
+    # each episode draws from a generator seeded by (agent_seed, its index): the episodes come out the same at any
+    # batch size (the global RNG's draws would interleave with the episodes beside it)
+    model = DualSMC(
+        "MlpPolicy", ENV_ID, n_particles=8, top_m=2, n_trajectories=3, planning_horizon=2, buffer_size=100, seed=0,
+        policy_kwargs={"net_arch": [8], "lstm_hidden_size": 4, "lstm_layers": 1},
+    )  # fmt: skip
+    env_fn = lambda: gym.make(ENV_ID, max_episode_steps=12)  # noqa: E731
+    runs = {b: evaluate_pomdp(model, env_fn, n_episodes=5, batch_size=b, agent_seed=3) for b in (1, 2, 5)}
+    assert all(run.episode_generators for run in runs.values())
+    assert not evaluate_pomdp(model, env_fn, n_episodes=2, deterministic=True, agent_seed=3).episode_generators
+    assert not evaluate_pomdp(ScriptedAgent(), ENV_ID, n_episodes=2, agent_seed=3).episode_generators
+    for batch in (2, 5):
+        assert runs[batch].episode_lengths == runs[1].episode_lengths
+        assert runs[batch].mean_return == pytest.approx(runs[1].mean_return, rel=1e-5)
+        assert runs[batch].rmse_per_step == pytest.approx(runs[1].rmse_per_step, rel=1e-4)
+    other = evaluate_pomdp(model, env_fn, n_episodes=5, batch_size=2, agent_seed=4)
+    assert other.rmse_per_step != pytest.approx(runs[2].rmse_per_step, rel=1e-4)
+
+
+def test_episode_generators_are_a_function_of_the_seed_and_the_episode() -> None:
+    import torch as th
+
+    from sb3_dualsmc.common.evaluation import accepts_generator, episode_generator
+
+    draws = {(seed, e): th.rand(4, generator=episode_generator(seed, e)) for seed in (0, 1) for e in (0, 1)}
+    assert th.equal(th.rand(4, generator=episode_generator(0, 1)), draws[(0, 1)])
+    assert len({tuple(d.tolist()) for d in draws.values()}) == 4
+    assert accepts_generator(DualSMC("MlpPolicy", ENV_ID, buffer_size=10, n_particles=4, n_trajectories=2, top_m=2))
+    assert not accepts_generator(ScriptedAgent()) and not accepts_generator(object())
+
+
 def test_the_rmse_compares_the_belief_after_o_t_with_s_t() -> None:
     """With full observation the belief after o_t is s_t itself: the RMSE is exactly 0 at every step (a one-step
     prediction of the belief would carry the transition model's error)."""

@@ -10,6 +10,7 @@ the filter RMSE ‖belief mean − true state‖ per time step averaged over epi
 against s_t).
 """
 
+import inspect
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -17,6 +18,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
+
+from sb3_dualsmc.common.generators import EnvGenerators
 
 #: Held-out episodes use seeds HELD_OUT_SEED_OFFSET + i; training seeds are small integers, far below it.
 HELD_OUT_SEED_OFFSET = 10_000_000
@@ -37,6 +40,9 @@ class EvaluationResult:
     :param rmse_per_step: filter RMSE at each time step, averaged over the episodes still running (None without belief)
     :param mean_rmse: RMSE averaged over all steps of all episodes (None without belief)
     :param deterministic: whether the agent acted deterministically
+    :param episode_generators: whether each episode drew the agent's noise from a generator of its own
+        (:func:`episode_generator`: a stochastic agent whose ``predict`` takes a ``generator``, given ``agent_seed``)
+        rather than from torch's global RNG
     """
 
     n_episodes: int
@@ -49,6 +55,7 @@ class EvaluationResult:
     mean_rmse: float | None = None
     episode_lengths: list[int] = field(default_factory=list)
     episode_successes: list[bool] = field(default_factory=list)
+    episode_generators: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -127,23 +134,41 @@ def evaluate_pomdp(
     :param seed_offset: seed of the first episode
     :param batch_size: episodes run side by side (one batched ``predict`` per step)
     :param progress_bar: show a tqdm progress bar over episodes
-    :param agent_seed: seed of torch's global RNG for the run, which the agent's own draws come from (stochastic
-        actions, the filter's and the planner's noise), so that a stochastic evaluation is reproducible; the caller's
-        RNG state is restored afterwards. None: the agent draws from the RNG as it stands. The batch's draws from
-        it interleave, so stochastic results depend on ``batch_size`` too. (A deterministic DualSMC ``predict``
-        gives each env its own generator, seeded by its belief, so no episode's noise depends on the episodes beside
-        it; the batched products' float rounding does, and the planner can amplify it into another action some steps
-        later, so an exact repetition needs the same ``batch_size``.)
+    :param agent_seed: seed of the agent's own draws (stochastic actions, the filter's and the planner's noise), so
+        that a stochastic evaluation is reproducible. An agent whose ``predict`` takes a ``generator`` (DualSMC) acting
+        stochastically draws each episode's noise from a generator of its own, seeded by (``agent_seed``, the
+        episode's index), so that no episode's noise depends on the episodes beside it or on ``batch_size``. Other
+        agents draw from torch's global RNG, seeded by ``agent_seed`` for the run (the caller's RNG state is restored
+        afterwards), where the batch's draws interleave and the results depend on ``batch_size`` too. None: the agent
+        draws from the global RNG as it stands. (A deterministic DualSMC ``predict`` seeds each env's generator from
+        its belief.) Either way the batched products' float rounding depends on the batch, and the planner can amplify
+        it into another action some steps later, so an exact repetition needs the same ``batch_size``.
     """
     for name, value in (("n_episodes", n_episodes), ("batch_size", batch_size)):
         if not isinstance(value, int | np.integer) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     if agent_seed is None:
         return _evaluate(model, env_id, n_episodes, deterministic, seed_offset, batch_size, progress_bar)
+    episode_seed = agent_seed if not deterministic and accepts_generator(model) else None
     devices = list(range(th.cuda.device_count())) if th.cuda.is_available() else []
     with th.random.fork_rng(devices=devices):
         th.manual_seed(agent_seed)
-        return _evaluate(model, env_id, n_episodes, deterministic, seed_offset, batch_size, progress_bar)
+        return _evaluate(model, env_id, n_episodes, deterministic, seed_offset, batch_size, progress_bar, episode_seed)
+
+
+def accepts_generator(model: Any) -> bool:
+    """Whether ``model.predict`` takes a ``generator`` (per-env random draws, as :meth:`DualSMC.predict`)."""
+    try:
+        return "generator" in inspect.signature(model.predict).parameters
+    except (AttributeError, TypeError, ValueError):
+        return False
+
+
+def episode_generator(agent_seed: int, episode: int, device: th.device | str = "cpu") -> th.Generator:
+    """The generator of held-out episode ``episode`` (its index, from 0) under ``agent_seed``: seeded by
+    SeedSequence([agent_seed, episode]), so each episode's draws are its own."""
+    seed = np.random.SeedSequence([int(agent_seed), int(episode)]).generate_state(1)[0]
+    return th.Generator(device=device).manual_seed(int(seed))
 
 
 def _evaluate(
@@ -154,8 +179,10 @@ def _evaluate(
     seed_offset: int,
     batch_size: int,
     progress_bar: bool,
+    episode_seed: int | None = None,
 ) -> EvaluationResult:
-    """:func:`evaluate_pomdp` on the RNG as it stands."""
+    """:func:`evaluate_pomdp` on the RNG as it stands, or, with ``episode_seed``, each episode on its own generator
+    (:func:`episode_generator`), handed to ``predict`` as an ``EnvGenerators`` of the batch's slots."""
     make = (lambda: gym.make(env_id)) if isinstance(env_id, str) else env_id
     lengths = np.zeros(n_episodes, dtype=int)
     successes = np.zeros(n_episodes, dtype=bool)
@@ -177,9 +204,13 @@ def _evaluate(
     obs_list: list = []  # arrays, or dicts of arrays for Dict spaces
     true_states: list[np.ndarray | None] = []
     next_episode = 0
+    slot_generators: list[th.Generator] = []
+    device = getattr(model, "device", "cpu")
     try:
         for i in range(n_slots):
             obs, info = envs[i].reset(seed=seed_offset + next_episode)
+            if episode_seed is not None:
+                slot_generators.append(episode_generator(episode_seed, next_episode, device))
             episode[i] = next_episode
             next_episode += 1
             obs_list.append(obs)
@@ -187,8 +218,9 @@ def _evaluate(
         obs = _stack_observations(obs_list)
         true_state = np.stack(true_states) if all(s is not None for s in true_states) else None
         state, episode_start = None, np.ones(n_slots, dtype=bool)
+        draws = {"generator": EnvGenerators(slot_generators)} if slot_generators else {}
         while (episode >= 0).any():
-            actions, state = model.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic)
+            actions, state = model.predict(obs, state=state, episode_start=episode_start, deterministic=deterministic, **draws)
             episode_start = np.zeros(n_slots, dtype=bool)
             means = getattr(model, "last_belief_mean", None)
             has_belief = has_belief and means is not None and true_state is not None
@@ -223,6 +255,8 @@ def _evaluate(
                             true_state[i] = info["state"]
                         episode[i] = next_episode
                         episode_start[i] = True
+                        if draws:  # the slot's next episode draws from its own generator
+                            draws["generator"].generators[i] = episode_generator(episode_seed, next_episode, device)
                         next_episode += 1
                     else:
                         episode[i] = -1  # idle: still in the batch, its actions ignored
@@ -243,4 +277,5 @@ def _evaluate(
         mean_rmse=float(sum(rmse_sum) / sum(rmse_count)) if rmse else None,
         episode_lengths=lengths.tolist(),
         episode_successes=successes.tolist(),
+        episode_generators=bool(slot_generators),
     )

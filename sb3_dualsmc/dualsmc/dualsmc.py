@@ -1388,6 +1388,7 @@ class DualSMC(OffPolicyAlgorithm):
         state: tuple[np.ndarray, ...] | None = None,
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
+        generator: gen.RandomSource = None,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         """
         Filter the observation into the belief and plan an action on it (one step of Algorithm 1).
@@ -1402,15 +1403,22 @@ class DualSMC(OffPolicyAlgorithm):
             (:func:`deterministic_generator`), and the highest-weight trajectory is executed. Each env draws from
             its own generator, so an env's noise does not depend on the envs beside it (the batched products' float
             rounding does, which the planner can amplify over an episode)
+        :param generator: where a stochastic call draws its noise (the filter's, π's and the choice of trajectory):
+            None, torch's global RNG (as SB3's ``predict``); a ``torch.Generator`` on the model's device; or an
+            :class:`~sb3_dualsmc.common.generators.EnvGenerators` with one generator per env, each env's noise from its
+            own, so that a caller who keeps an env's generator over its episode gets noise that does not depend on the
+            envs beside it (``evaluate_pomdp(..., agent_seed=...)`` does). The generators advance in place. Not with
+            ``deterministic=True``, which seeds its own
         :return: the action (unscaled to the action space) and the next belief state
         """
         obs, vectorized = self._check_observation(observation)
         n_envs = observation_batch_size(obs)
+        if generator is not None:
+            self._check_generator(generator, n_envs, deterministic)
         self.policy.set_training_mode(False)
         with th.inference_mode():
             belief = None if state is None else self._belief_from_state(state, n_envs)
             starts = None if episode_start is None else np.asarray(episode_start, dtype=bool).reshape(n_envs)
-            generator = None
             if deterministic:  # seeded by the filter steps the belief starts from (validated above: state[-1])
                 steps = np.zeros(n_envs, dtype=np.int64) if state is None else np.asarray(state[-1], dtype=np.int64)
                 if starts is not None:
@@ -1437,6 +1445,22 @@ class DualSMC(OffPolicyAlgorithm):
         return actions, belief.to_numpy()
 
     # --- saving ------------------------------------------------------------------------------------------------
+    def _check_generator(self, generator: Any, n_envs: int, deterministic: bool) -> None:
+        """Validate ``predict``'s ``generator`` for a batch of ``n_envs``."""
+        if deterministic:
+            raise ValueError(
+                "predict(deterministic=True) draws from generators seeded by each env's belief; "
+                "pass a generator only for stochastic actions"
+            )
+        if not isinstance(generator, th.Generator | gen.EnvGenerators):
+            raise TypeError(f"generator must be a torch.Generator or an EnvGenerators, got {type(generator).__name__}")
+        if isinstance(generator, gen.EnvGenerators) and len(generator) != n_envs:
+            raise ValueError(f"{len(generator)} generators for a batch of {n_envs} envs: EnvGenerators needs one per env")
+        generators = generator.generators if isinstance(generator, gen.EnvGenerators) else [generator]
+        devices = sorted({g.device.type for g in generators})
+        if devices != [self.device.type]:
+            raise ValueError(f"generators on {devices} for a model on {self.device}: they must be on the model's device")
+
     def _excluded_save_params(self) -> list[str]:
         acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "_planner_copies"]
         acting += ["_planner_copies_version", "last_plan", "last_summary", "last_belief_mean", "_update_pool"]
