@@ -208,12 +208,10 @@ def test_stochastic_predict_on_per_env_generators_does_not_depend_on_the_envs_be
             np.testing.assert_allclose(batch_state[0][e], alone[e][0][0], rtol=1e-5, atol=1e-6)
         obs = [env.step(a)[0] for env, a in zip(envs, batch_actions, strict=True)]
     assert th.equal(th.get_rng_state(), rng_before)
-    # stochastic, not the deterministic draws: another seed for env 0 gives another action
-    other = EnvGenerators.seeded([21, 12, 13], "cpu")
-    fresh = [EnvGenerators.seeded([seed], "cpu") for seed in (11, 21)]
-    first = [model.predict(obs[0][None], generator=g)[0] for g in fresh]
-    assert not np.allclose(first[0], first[1])
-    assert model.predict(np.stack(obs), generator=other)[0].shape == (3, 2)
+    # another seed for env 0 changes env 0's action and leaves the others' as they were
+    same, other = (model.predict(np.stack(obs), generator=EnvGenerators.seeded([s0, 12, 13], "cpu"))[0] for s0 in (11, 21))
+    assert not np.allclose(same[0], other[0])
+    np.testing.assert_allclose(same[1:], other[1:], rtol=1e-5, atol=1e-6)
 
 
 def test_predict_rejects_a_generator_it_cannot_use() -> None:
