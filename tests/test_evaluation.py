@@ -12,6 +12,14 @@ from sb3_dualsmc.common.evaluation import HELD_OUT_SEED_OFFSET, VALIDATION_SEED_
 ENV_ID = "FloorPositioning-v0"
 
 
+def tiny_dualsmc(n_trajectories: int = 2, planning_horizon: int = 1) -> DualSMC:
+    """A DualSMC model small enough to evaluate in a second: K = 8, M = 2, one 8-unit hidden layer, seed 0."""
+    return DualSMC(
+        "MlpPolicy", ENV_ID, n_particles=8, top_m=2, n_trajectories=n_trajectories, planning_horizon=planning_horizon,
+        buffer_size=100, seed=0, policy_kwargs={"net_arch": [8], "lstm_hidden_size": 4, "lstm_layers": 1},
+    )  # fmt: skip
+
+
 class ScriptedAgent:
     """
     Moves to the middle height of its floor (d_down = 0.25, the same on both floors) and walks right: a known outcome,
@@ -171,17 +179,7 @@ def test_dict_observations_are_batched_per_key_and_give_the_same_episodes() -> N
 
 
 def test_a_dualsmc_model_is_evaluated_through_predict_with_its_belief_rmse() -> None:
-    model = DualSMC(
-        "MlpPolicy",
-        ENV_ID,
-        n_particles=8,
-        top_m=2,
-        n_trajectories=2,
-        planning_horizon=1,
-        buffer_size=100,
-        seed=0,
-        policy_kwargs={"net_arch": [8], "lstm_hidden_size": 4, "lstm_layers": 1},
-    )
+    model = tiny_dualsmc()
     env_fn = lambda: gym.make(ENV_ID, max_episode_steps=10)  # noqa: E731
     result = evaluate_pomdp(model, env_fn, n_episodes=3, deterministic=True)
     assert result.n_episodes == 3 and result.deterministic
@@ -195,10 +193,7 @@ def test_a_dualsmc_model_is_evaluated_through_predict_with_its_belief_rmse() -> 
 def test_a_seeded_stochastic_evaluation_repeats_and_leaves_the_callers_rng_alone() -> None:
     import torch as th
 
-    model = DualSMC(
-        "MlpPolicy", ENV_ID, n_particles=8, top_m=2, n_trajectories=2, planning_horizon=1, buffer_size=100, seed=0,
-        policy_kwargs={"net_arch": [8], "lstm_hidden_size": 4, "lstm_layers": 1},
-    )  # fmt: skip
+    model = tiny_dualsmc()
     env_fn = lambda: gym.make(ENV_ID, max_episode_steps=8)  # noqa: E731
     th.manual_seed(123)
     before = th.get_rng_state()
@@ -213,10 +208,7 @@ def test_a_seeded_stochastic_evaluation_repeats_and_leaves_the_callers_rng_alone
 def test_a_seeded_stochastic_dualsmc_evaluation_gives_each_episode_its_own_draws() -> None:
     # each episode draws from a generator seeded by (agent_seed, its index): the episodes come out the same at any
     # batch size (the global RNG's draws would interleave with the episodes beside it)
-    model = DualSMC(
-        "MlpPolicy", ENV_ID, n_particles=8, top_m=2, n_trajectories=3, planning_horizon=2, buffer_size=100, seed=0,
-        policy_kwargs={"net_arch": [8], "lstm_hidden_size": 4, "lstm_layers": 1},
-    )  # fmt: skip
+    model = tiny_dualsmc(n_trajectories=3, planning_horizon=2)
     env_fn = lambda: gym.make(ENV_ID, max_episode_steps=12)  # noqa: E731
     runs = {b: evaluate_pomdp(model, env_fn, n_episodes=5, batch_size=b, agent_seed=3) for b in (1, 2, 5)}
     assert all(run.episode_generators for run in runs.values())
@@ -267,17 +259,7 @@ def test_the_rmse_compares_the_belief_after_o_t_with_s_t() -> None:
 def test_a_recorded_episode_holds_the_belief_and_the_plans_and_plots(tmp_path) -> None:
     from sb3_dualsmc.common.plotting import plot_floor_episode, record_episode
 
-    model = DualSMC(
-        "MlpPolicy",
-        ENV_ID,
-        n_particles=8,
-        top_m=2,
-        n_trajectories=3,
-        planning_horizon=2,
-        buffer_size=100,
-        seed=0,
-        policy_kwargs={"net_arch": [8], "lstm_hidden_size": 4, "lstm_layers": 1},
-    )
+    model = tiny_dualsmc(n_trajectories=3, planning_horizon=2)
     record = record_episode(model, ENV_ID, seed=HELD_OUT_SEED_OFFSET)
     n = record["length"]
     assert len(record["states"]) == n + 1 and len(record["particles"]) == n
