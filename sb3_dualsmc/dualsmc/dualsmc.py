@@ -1444,7 +1444,6 @@ class DualSMC(OffPolicyAlgorithm):
             actions = actions[0]
         return actions, belief.to_numpy()
 
-    # --- saving ------------------------------------------------------------------------------------------------
     def _check_generator(self, generator: Any, n_envs: int, deterministic: bool) -> None:
         """Validate ``predict``'s ``generator`` for a batch of ``n_envs``."""
         if deterministic:
@@ -1461,6 +1460,7 @@ class DualSMC(OffPolicyAlgorithm):
         if devices != [self.device.type]:
             raise ValueError(f"generators on {devices} for a model on {self.device}: they must be on the model's device")
 
+    # --- saving ------------------------------------------------------------------------------------------------
     def _excluded_save_params(self) -> list[str]:
         acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "_planner_copies"]
         acting += ["_planner_copies_version", "last_plan", "last_summary", "last_belief_mean", "_update_pool"]
