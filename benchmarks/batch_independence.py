@@ -46,11 +46,11 @@ def main() -> None:
     from sb3_dualsmc.common.evaluation import evaluate_pomdp
 
     model = DualSMC.load(args.model, buffer_size=1)
+    deterministic = args.mode == "deterministic"
+    agent_seed = None if deterministic else args.agent_seed
     runs = {}
     for batch_size in args.batch_sizes:
         start = time.perf_counter()
-        deterministic = args.mode == "deterministic"
-        agent_seed = None if deterministic else args.agent_seed
         result = evaluate_pomdp(
             model,
             args.env,
@@ -81,7 +81,7 @@ def main() -> None:
             f"{same_length:>5} / {args.episodes} | {same_outcome:>6} / {args.episodes} | {run['seconds']:7.1f}"
         )
     record = {"model": args.model, "env": args.env, "episodes": args.episodes, "reference_batch_size": reference}
-    record.update(mode=args.mode, agent_seed=None if args.mode == "deterministic" else args.agent_seed)
+    record.update(mode=args.mode, agent_seed=agent_seed)
     record.update(runs=runs, **run_stamp(0))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(record, indent=1) + "\n")

@@ -19,7 +19,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-from sb3_dualsmc.common.generators import EnvGenerators
+from sb3_dualsmc.common.generators import EnvGenerators, mixed_seed
 
 #: Held-out episodes use seeds HELD_OUT_SEED_OFFSET + i; training seeds are small integers, far below it.
 HELD_OUT_SEED_OFFSET = 10_000_000
@@ -167,8 +167,7 @@ def accepts_generator(model: Any) -> bool:
 def episode_generator(agent_seed: int, episode: int, device: th.device | str = "cpu") -> th.Generator:
     """The generator of held-out episode ``episode`` (its index, from 0) under ``agent_seed``: seeded by
     SeedSequence([agent_seed, episode]), so each episode's draws are its own."""
-    seed = np.random.SeedSequence([int(agent_seed), int(episode)]).generate_state(1)[0]
-    return th.Generator(device=device).manual_seed(int(seed))
+    return th.Generator(device=device).manual_seed(mixed_seed(agent_seed, episode))
 
 
 def _evaluate(

@@ -17,7 +17,14 @@ from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any
 
+import numpy as np
 import torch as th
+
+
+def mixed_seed(*keys: int) -> int:
+    """A 32-bit seed mixed from several integers by ``numpy.random.SeedSequence`` (e.g. a base seed and an episode
+    index), so that neighbouring keys give unrelated streams."""
+    return int(np.random.SeedSequence([int(key) for key in keys]).generate_state(1)[0])
 
 
 class EnvGenerators:

@@ -146,8 +146,7 @@ def deterministic_generator(steps: np.ndarray, device: th.device | str) -> gen.E
     :param device: where the generators draw
     """
     steps = np.asarray(steps).ravel()
-    seeds = [np.random.SeedSequence([DETERMINISTIC_SEED, int(step)]).generate_state(1)[0] for step in steps]
-    return gen.EnvGenerators.seeded(seeds, device)
+    return gen.EnvGenerators.seeded([gen.mixed_seed(DETERMINISTIC_SEED, step) for step in steps], device)
 
 
 class DualSMC(OffPolicyAlgorithm):
