@@ -2,7 +2,7 @@
 The compute floor of acting and of a gradient update at the paper's floor-positioning sizes (K = 100, N = 30, M = 3,
 H = 10, batch 64), one env.
 
-    python benchmarks/planner_floor.py [--threads 1] [--repeats 200] [--bf16 auto|on|off] [--label NAME]
+    python benchmarks/planner_floor.py [--threads 1] [--repeats 200] [--bf16 auto|on|off] [--kwargs JSON] [--label NAME]
         [--out benchmarks/results/planner_floor.json]
 
 Issue 3 asks for acting ≤ 4 ms per step and ``learn`` ≥ 40 env steps/s. This script asks what the arithmetic alone
@@ -21,6 +21,7 @@ costs on this CPU, independently of how well the rest of the code is written. Fo
 """
 
 import argparse
+import json
 from pathlib import Path
 from typing import Any
 
@@ -85,11 +86,17 @@ def main() -> None:
         help="also the bfloat16 peak and replays (auto: where the CPU has AMX; elsewhere bf16 is emulated, ~1 GFLOP/s, "
         "and its replays take minutes)",
     )
+    parser.add_argument(
+        "--kwargs",
+        default='{"discriminator_negatives": 16}',
+        help="DualSMC arguments as JSON (default: the zoo entry's 16 + 16 negatives in Z's loss)",
+    )
     parser.add_argument("--label", default="current")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "planner_floor.json"))
     args = parser.parse_args()
     th.set_num_threads(args.threads)
-    model = paper_sizes_model(1, args.seed, {"discriminator_negatives": 16})
+    kwargs = json.loads(args.kwargs)
+    model = paper_sizes_model(1, args.seed, kwargs)
     obs = model.get_env().reset()
     state = model.predict(obs)[1]
     summary = model._summary
@@ -126,6 +133,7 @@ def main() -> None:
             results[f"{name}_floor_at_bf16_peak_ms"] = flops / (results["peak_gflops_bf16"] * 1e9) * 1e3
             results[f"{name}_matmuls_replayed_bf16_ms"] = replay(calls, th.bfloat16, args.repeats)
         results[f"{name}_ms"] = timed(fn, args.repeats if name != "update" else args.repeats // 4)
+    results["kwargs"] = kwargs
     results.update(run_stamp(args.seed))
     write_labelled(results, args.label, args.out)
 
