@@ -3,13 +3,16 @@
 at the paper's floor-positioning sizes (K = 100, N = 30, M = 3, H = 10, batch 64).
 
     python benchmarks/speed_interleaved.py --attribute parallel_update --values false true [--n-envs 8] [--threads 2]
-        [--chunk-steps 240] [--rounds 4] [--kwargs JSON] [--label NAME] [--out benchmarks/results/speed_interleaved.json]
+        [--chunk-steps 240] [--skip-steps 0] [--rounds 4] [--kwargs JSON] [--label NAME]
+        [--out benchmarks/results/speed_interleaved.json]
 
 This machine's speed drifts by tens of percent within minutes (docs/results.md, "Speed"), so two settings measured one
 after the other in separate processes are not comparable. Here one model learns ``--rounds`` rounds of
 ``--chunk-steps`` env steps per setting, the settings alternating, and the median over rounds is reported per setting
 (with every round's figure). The attribute is set on the model between chunks (it must be one that DualSMC reads
 at each step or update, e.g. ``parallel_update``). One gradient update per env step, as ``benchmarks/speed.py``.
+With ``--skip-steps S`` each round is timed from its S-th env step, leaving out what each ``learn`` call pays once
+(``update_process`` starts its learner process at the first update), whose seconds are reported as ``startup_s``.
 """
 
 import argparse
@@ -20,6 +23,20 @@ from pathlib import Path
 import numpy as np
 import torch as th
 from _results import machine, paper_sizes_model, write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
+from stable_baselines3.common.callbacks import BaseCallback
+
+
+class StepClock(BaseCallback):
+    """Records when the ``skip``-th env step of a ``learn`` call ends (``learn`` counts one step per vector step)."""
+
+    def __init__(self, skip: int) -> None:
+        super().__init__()
+        self.skip, self.at = skip, None
+
+    def _on_step(self) -> bool:
+        if self.n_calls == self.skip:
+            self.at = time.perf_counter()
+        return True
 
 
 def main() -> None:
@@ -29,6 +46,7 @@ def main() -> None:
     parser.add_argument("--n-envs", type=int, default=8)
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
     parser.add_argument("--chunk-steps", type=int, default=240)
+    parser.add_argument("--skip-steps", type=int, default=0, help="env steps of each round left out of its timing")
     parser.add_argument("--rounds", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--kwargs", default='{"discriminator_negatives": 16}', help="DualSMC arguments as JSON")
@@ -46,12 +64,20 @@ def main() -> None:
         setattr(model, args.attribute, value)
         model.learn(10 * args.n_envs, reset_num_timesteps=False)
     rounds: dict[str, list[float]] = {json.dumps(v): [] for v in values}
+    startup: dict[str, list[float]] = {json.dumps(v): [] for v in values}
+    skip = args.skip_steps // args.n_envs  # vector steps
     for _ in range(args.rounds):
         for value in values:
             setattr(model, args.attribute, value)
+            clock = StepClock(skip)
             start = time.perf_counter()
-            model.learn(args.chunk_steps, reset_num_timesteps=False)
-            rounds[json.dumps(value)].append(round(args.chunk_steps / (time.perf_counter() - start), 2))
+            model.learn(args.chunk_steps, reset_num_timesteps=False, callback=clock if skip else None)
+            end = time.perf_counter()
+            begin = clock.at if skip else start
+            timed_steps = args.chunk_steps - skip * args.n_envs
+            rounds[json.dumps(value)].append(round(timed_steps / (end - begin), 2))
+            if skip:  # what the skipped steps took beyond their share at the timed rate
+                startup[json.dumps(value)].append(round((begin - start) - skip * args.n_envs * (end - begin) / timed_steps, 2))
             print(f"{args.attribute}={json.dumps(value)}: {rounds[json.dumps(value)][-1]} env steps/s", flush=True)
     results = {
         "attribute": args.attribute,
@@ -60,6 +86,8 @@ def main() -> None:
         "n_envs": args.n_envs,
         "threads": args.threads,
         "chunk_steps": args.chunk_steps,
+        "skip_steps": args.skip_steps,
+        **({"startup_s": startup} if skip else {}),
         "kwargs": json.loads(args.kwargs),
         "machine": machine(),
         "seed": args.seed,

@@ -7,9 +7,30 @@ that need a thread count set it themselves and restore it.
 """
 
 import os
+from collections.abc import Iterator
 
+import pytest
 import torch as th
 
 if os.environ.get("PYTEST_XDIST_WORKER"):
     th.set_num_threads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def _torch_threads(n: int) -> Iterator[None]:
+    threads = th.get_num_threads()
+    th.set_num_threads(n)
+    yield
+    th.set_num_threads(threads)
+
+
+@pytest.fixture
+def one_thread() -> Iterator[None]:
+    """torch at one intra-op thread during the test (restored after)."""
+    yield from _torch_threads(1)
+
+
+@pytest.fixture
+def two_threads() -> Iterator[None]:
+    """torch at two intra-op threads during the test (restored after)."""
+    yield from _torch_threads(2)

@@ -44,14 +44,6 @@ class Record(BaseCallback):
         return True
 
 
-@pytest.fixture
-def two_threads():
-    threads = th.get_num_threads()
-    th.set_num_threads(2)
-    yield
-    th.set_num_threads(threads)
-
-
 def test_the_overlapped_backward_pass_computes_exactly_what_the_same_schedule_computes_inline(two_threads) -> None:
     """The worker thread changes when the backward pass runs, not what it computes: a run with it and a run that
     executes the same schedule on the calling thread end with identical parameters (reproducible under a seed)."""

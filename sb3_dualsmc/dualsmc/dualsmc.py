@@ -34,6 +34,7 @@ from sb3_dualsmc.common.particle_filter import (
 )
 from sb3_dualsmc.common.planner import PlanResult, SMCPlanner
 from sb3_dualsmc.dualsmc.policies import CnnPolicy, DualSMCPolicy, MlpPolicy, MultiInputPolicy
+from sb3_dualsmc.dualsmc.update_process import UpdateProcess, start_learner
 
 SelfDualSMC = TypeVar("SelfDualSMC", bound="DualSMC")
 
@@ -248,6 +249,20 @@ class DualSMC(OffPolicyAlgorithm):
         under a seed. While ``learn`` runs, acting and the worker get ``torch.get_num_threads() // 2`` intra-op threads
         each, so it pays with two threads or more. A model saved while an update is pending (a callback during
         ``learn``) holds the parameters that acting uses, without the pending update.
+    :param update_process: run the gradient updates in a second process (an actor-learner split on one machine,
+        :mod:`sb3_dualsmc.dualsmc.update_process`): the learner holds copies of the model and the replay buffer and
+        updates while this process acts, the two in lock-step one update apart, so that each env step uses the
+        parameters of one update earlier (as ``async_update``) and one env trains at 1 / max(acting, update) instead
+        of 1 / (acting + update). Unlike threads, the two processes do not contend for Python's GIL. It pays where
+        the update on one thread is shorter than acting plus the update taking turns: one env on a 2-core AMD EPYC,
+        ``discriminator_negatives=8``, 25.2 → 30.9 env steps/s; at 4, 24.9 → 35.9; at 16 nothing, as the update on
+        one thread (44 ms) is then the bottleneck (docs/results.md, "Session 31's lever"). The updates draw from the learner's own random streams (seeded
+        from the model's torch RNG), so a run is reproducible under a seed but differs from the run without it.
+        While ``learn`` runs, acting and the learner get half of ``torch.get_num_threads()`` each (at least one).
+        The learner starts at the first update of each ``learn`` call (the model and the whole replay buffer are
+        pickled to a spawned interpreter: seconds, and the buffer's memory twice) and ends with it, handing back its
+        optimizer states; ``save`` during ``learn`` (a callback) first waits for the pending update. CPU only, without
+        ``VecNormalize``, not with ``async_update``; hyperparameters and parameters cannot be changed while it runs.
     :param tune_allocator: at the start of ``learn``, make glibc's malloc keep freed memory for reuse
         (:func:`sb3_dualsmc.common.allocator.retain_freed_memory`), so that the update's few-MB tensors stop
         page-faulting at every update (about 3,000 faults per update at the paper's floor sizes; with one env,
@@ -320,6 +335,9 @@ class DualSMC(OffPolicyAlgorithm):
     }
     policy: DualSMCPolicy
     replay_buffer: BeliefReplayBuffer
+    #: Run ``update_process``'s learner in this process (:class:`~sb3_dualsmc.dualsmc.update_process.InlineLearner`, the
+    #: same schedule and random streams): for tests and debugging
+    _learner_in_process: bool = False
 
     def __init__(
         self,
@@ -356,6 +374,7 @@ class DualSMC(OffPolicyAlgorithm):
         mixed_precision: bool | str = "auto",
         parallel_update: bool | str = "auto",
         async_update: bool = False,
+        update_process: bool = False,
         tune_allocator: bool | str = "auto",
         compile_planner: bool | str = False,
         compile_filter: bool = False,
@@ -424,6 +443,8 @@ class DualSMC(OffPolicyAlgorithm):
         self.mixed_precision = mixed_precision
         self.parallel_update = parallel_update
         self.async_update = async_update
+        self.update_process = update_process
+        self._learner: UpdateProcess | None = None  # the update process, while learn() runs with update_process
         self.tune_allocator = tune_allocator
         self.compile_planner = compile_planner
         self.compile_filter = compile_filter
@@ -544,6 +565,10 @@ class DualSMC(OffPolicyAlgorithm):
             raise ValueError(f"parallel_update must be True, False or 'auto', got {self.parallel_update!r}")
         if not isinstance(self.async_update, bool | np.bool_):
             raise ValueError(f"async_update must be True or False, got {self.async_update!r}")
+        if not isinstance(self.update_process, bool | np.bool_):
+            raise ValueError(f"update_process must be True or False, got {self.update_process!r}")
+        if self.update_process and self.async_update:
+            raise ValueError("update_process and async_update are two ways of overlapping the update with acting: choose one")
         if self.tune_allocator not in (True, False, "auto"):
             raise ValueError(f"tune_allocator must be True, False or 'auto', got {self.tune_allocator!r}")
         if not (isinstance(self.compile_planner, bool | np.bool_) or self.compile_planner == "max-autotune"):
@@ -702,6 +727,7 @@ class DualSMC(OffPolicyAlgorithm):
         "mixed_precision",
         "parallel_update",
         "async_update",
+        "update_process",
         "tune_allocator",
         "compile_planner",
         "compile_filter",
@@ -717,6 +743,8 @@ class DualSMC(OffPolicyAlgorithm):
 
         :param changes: hyperparameter names (see ``SETTABLE_HYPERPARAMETERS``) and their new values
         """
+        if self._learner is not None:
+            raise RuntimeError("Cannot change hyperparameters while learn() runs with update_process=True")
         self._finish_update()  # a pending update belongs to the old hyperparameters
         unknown = sorted(set(changes) - set(self.SETTABLE_HYPERPARAMETERS))
         if unknown:
@@ -973,6 +1001,8 @@ class DualSMC(OffPolicyAlgorithm):
         rollout = super().collect_rollouts(*args, **kwargs)
         if not rollout.continue_training:
             self._finish_update()  # a callback stopped training: learn() ends (on_training_end) with every update applied
+            if self._learner is not None:
+                self._learner.wait()
         return rollout
 
     def _draw_exploring(self, n_envs: int) -> np.ndarray:
@@ -1221,7 +1251,7 @@ class DualSMC(OffPolicyAlgorithm):
 
     def _split_threads(self) -> int | None:
         """Intra-op threads of the calling thread and of the worker while ``learn`` runs (None: all of them for one)."""
-        if self.async_update:
+        if self.async_update or self.update_process:
             return max(1, (self._thread_budget or th.get_num_threads()) // 2)
         return self._parallel_threads()
 
@@ -1252,7 +1282,31 @@ class DualSMC(OffPolicyAlgorithm):
         if pending is not None:
             pending.future.exception()  # waits; the error, if any, is not raised again
 
+    def _train_in_learner(self, gradient_steps: int, batch_size: int) -> None:
+        """``train`` with ``update_process``: apply the learner's pending update and start the next one there."""
+        if self._learner is None:
+            threads = self._split_threads() or 1
+            seed = int(th.randint(2**62, (1,)))  # the learner's random streams, from the model's
+            self._learner = start_learner(self, threads, seed, in_process=self._learner_in_process)
+        self._learner.exchange(gradient_steps, batch_size)
+        if self.num_timesteps >= self._total_timesteps:
+            self._learner.wait()  # learn()'s last update: no env step is left to overlap, and on_training_end must see it
+
+    def _stop_learner(self, keep_state: bool) -> None:
+        """End the update process; ``keep_state``: first take in its last update and its optimizer states."""
+        learner, self._learner = self._learner, None
+        if learner is None:
+            return
+        try:
+            if keep_state:
+                learner.fetch_state()
+        finally:
+            learner.close()
+
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        if self.update_process:
+            self._train_in_learner(gradient_steps, batch_size)
+            return
         self._finish_update()  # the update that async_update left running during the last env step
         policy = self.policy
         policy.set_training_mode(True)
@@ -1463,7 +1517,8 @@ class DualSMC(OffPolicyAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "_planner_copies"]
         acting += ["_planner_copies_version", "last_plan", "last_summary", "last_belief_mean", "_update_pool"]
-        acting += ["_thread_budget", "_pending_update", "_compiled_plans", "_compiled_transition"]
+        acting += ["_thread_budget", "_pending_update", "_compiled_plans", "_compiled_transition", "_learner"]
+        acting += ["_learner_in_process"]
         return [*super()._excluded_save_params(), *acting]
 
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
@@ -1471,6 +1526,8 @@ class DualSMC(OffPolicyAlgorithm):
             from stable_baselines3.common.save_util import load_from_zip_file
 
             _, load_path_or_dict, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)
+        if self._learner is not None:
+            raise RuntimeError("Cannot set parameters while learn() runs with update_process=True")
         self._discard_update()  # its gradient belongs to the parameters being replaced
         params = dict(load_path_or_dict)
         optimizer = params.get("policy.optimizer")
@@ -1512,10 +1569,14 @@ class DualSMC(OffPolicyAlgorithm):
         # With the parallel update, the caller's torch threads are shared out: half of them for acting and for each of
         # the update's two threads (restored afterwards).
         # So does async_update: half for acting, half for the worker's backward pass.
+        # So does update_process: half for acting, half for the learner process.
+        if self.update_process:
+            self._check_update_process()
         self._thread_budget = th.get_num_threads()
         per_thread = self._split_threads()
         if per_thread is not None:
             th.set_num_threads(per_thread)
+        finished = False
         try:
             super().learn(
                 total_timesteps=total_timesteps,
@@ -1525,12 +1586,29 @@ class DualSMC(OffPolicyAlgorithm):
                 reset_num_timesteps=reset_num_timesteps,
                 progress_bar=progress_bar,
             )
+            finished = True
             return self  # with every update applied (the last train() of learn and an early stop finish the pending one)
         finally:
+            self._stop_learner(keep_state=finished)  # after an error: the pending update is dropped
             self._discard_update()  # after an error: the pending update is dropped
             self._shutdown_update_pool()
             th.set_num_threads(self._thread_budget)
             self._thread_budget = None
+
+    def _check_update_process(self) -> None:
+        if self.device.type != "cpu":
+            raise ValueError(f"update_process runs the updates in a second CPU process; this model is on {self.device}")
+        if self._vec_normalize_env is not None or (self.env is not None and unwrap_vec_normalize(self.env) is not None):
+            raise ValueError("update_process does not support VecNormalize: the learner samples without the env's statistics")
+
+    def save(self, *args: Any, **kwargs: Any) -> None:
+        """SB3's ``save``; during ``learn`` with ``update_process``, of the learner's latest update and optimizer
+        states (waiting for the pending update), while acting goes on as without the save."""
+        if self._learner is None:
+            super().save(*args, **kwargs)
+            return
+        with self._learner.latest_state():
+            super().save(*args, **kwargs)
 
     def _shutdown_update_pool(self) -> None:
         """End the update's worker thread (``parallel_update``, ``async_update``); the next update starts a new one."""
