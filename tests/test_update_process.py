@@ -14,7 +14,14 @@ from tiny import tiny_model
 
 from sb3_dualsmc import DualSMC
 from sb3_dualsmc.common.buffers import BeliefDictReplayBuffer
-from sb3_dualsmc.dualsmc.update_process import BufferRows, buffer_arrays, pack_buffer, unpack_buffer
+from sb3_dualsmc.dualsmc.update_process import (
+    BufferRows,
+    InlineLearner,
+    LearnerCore,
+    buffer_arrays,
+    pack_buffer,
+    unpack_buffer,
+)
 
 
 def learner_model(in_process: bool, **overrides) -> DualSMC:
@@ -59,6 +66,50 @@ def test_the_learner_process_computes_exactly_what_the_same_schedule_computes_in
         assert th.equal(a, b)
     assert th.equal(process.log_ent_coef, inline.log_ent_coef)
     np.testing.assert_array_equal(process.replay_buffer.actions[:80], inline.replay_buffer.actions[:80])
+
+
+class ImmediateLearner(InlineLearner):
+    """The learner's machinery (the model copied by save/load, the replica buffer fed by rows, the parameters handed
+    back) without the lag and on the actor's own random streams: each update runs as soon as it is submitted."""
+
+    def start(self, model: DualSMC, threads: int, seed: int) -> None:
+        torch_state, numpy_state = th.get_rng_state(), np.random.get_state()  # (building the copy draws initial weights)
+        self.core = LearnerCore(self._model_bytes(model), pack_buffer(model.replay_buffer), self.shared, threads)
+        th.set_rng_state(torch_state)
+        np.random.set_state(numpy_state)
+        self.requests = []
+
+    def _receive(self, expected: str) -> dict:
+        kind, request = self.requests.pop(0)
+        return self.core.state() if kind == "state" else self.core.update(request)
+
+    def exchange(self, gradient_steps: int, batch_size: int) -> None:
+        self.submit(gradient_steps, batch_size)
+        self._collect()
+        self._apply()
+
+
+def test_without_the_lag_and_on_the_actors_random_streams_the_learner_reproduces_the_in_process_run(
+    monkeypatch, one_thread
+) -> None:
+    """Everything the split adds besides the lag and its own random streams (the model rebuilt from a save, the buffer
+    rebuilt from its rows, the parameters and optimizer states handed back) changes nothing: with those two removed,
+    a run is update_process=False's, bit for bit."""
+
+    def train_in_learner(self: DualSMC, gradient_steps: int, batch_size: int) -> None:
+        if self._learner is None:
+            self._learner = ImmediateLearner(self, 1, 0)
+        self._learner.exchange(gradient_steps, batch_size)
+
+    monkeypatch.setattr(DualSMC, "_train_in_learner", train_in_learner)
+    reference = tiny_model(learning_starts=30, seed=3, n_steps=3)
+    reference.learn(120)
+    model = tiny_model(learning_starts=30, seed=3, n_steps=3, update_process=True)
+    model.learn(120)
+    assert model._n_updates == reference._n_updates == 90 and adam_steps(model) == adam_steps(reference) == {90}
+    for a, b in zip(model.policy.parameters(), reference.policy.parameters(), strict=True):
+        assert th.equal(a, b)
+    np.testing.assert_array_equal(model.replay_buffer.actions[:120], reference.replay_buffer.actions[:120])
 
 
 def test_acting_uses_the_parameters_of_one_update_earlier_and_learn_returns_with_every_update_applied(two_threads) -> None:
