@@ -107,6 +107,13 @@ def main() -> None:
         help='changes to make when the run reaches given env steps, as JSON {"STEPS": {hyperparameter: value}} '
         "(HyperparameterSchedule; recorded in the curve's 'changes' like --change-on-resume)",
     )
+    parser.add_argument(
+        "--learner",
+        choices=["process", "inline", "inline-no-lag"],
+        default="process",
+        help="diagnostic, with update_process: run its learner in this process, as the learner process does (inline) or "
+        "without the one-update lag (inline-no-lag); recorded in the curve's 'machines'",
+    )
     args = parser.parse_args()
     if args.threads:
         th.set_num_threads(args.threads)
@@ -159,6 +166,9 @@ def main() -> None:
         hyperparameters = {k: v for k, v in hyperparameters.items() if k != "callback"}
         record = {"env": args.env, "seed": args.seed, "hyperparameters": hyperparameters, "curve": [], "n_envs": args.n_envs}
         record["curve_seed_offset"] = VALIDATION_SEED_OFFSET
+    if args.learner != "process" and not model.update_process:
+        parser.error("--learner needs update_process (e.g. --kwargs '{\"update_process\": true}')")
+    model._learner_kind = args.learner  # (not saved: set on every part)
     # what this part of the run ran on: mixed_precision="auto" (bf16 on AMX CPUs) makes the numerics machine-dependent
     record.setdefault("machines", []).append(
         {
@@ -167,6 +177,7 @@ def main() -> None:
             "bf16": model._autocast_dtype is not None,
             "schedule": json.loads(args.schedule),  # as given to this part (the zoo entry's runs only through it)
             "code": code_version(),
+            **({"learner": args.learner} if args.learner != "process" else {}),
         }
     )
     curve_seeds = record.get("curve_seed_offset", HELD_OUT_SEED_OFFSET)

@@ -2,6 +2,9 @@
 
 import os
 import signal
+import socket
+import threading
+from multiprocessing.connection import Connection
 
 import numpy as np
 import pytest
@@ -18,15 +21,21 @@ from sb3_dualsmc.dualsmc.update_process import (
     BufferRows,
     InlineLearner,
     LearnerCore,
+    NoLagLearner,
+    UpdateProcess,
+    _learner_main,
+    _recv,
+    _send,
     buffer_arrays,
     pack_buffer,
+    shared_tensors,
     unpack_buffer,
 )
 
 
 def learner_model(in_process: bool, **overrides) -> DualSMC:
     model = tiny_model(update_process=True, **overrides)
-    model._learner_in_process = in_process
+    model._learner_kind = "inline" if in_process else "process"
     return model
 
 
@@ -93,8 +102,8 @@ def test_without_the_lag_and_on_the_actors_random_streams_the_learner_reproduces
     monkeypatch, one_thread
 ) -> None:
     """Everything the split adds besides the lag and its own random streams (the model rebuilt from a save, the buffer
-    rebuilt from its rows, the parameters and optimizer states handed back) changes nothing: with those two removed,
-    a run is update_process=False's, bit for bit."""
+    rebuilt from its rows, the parameters and optimizer states handed back, a new learner at each learn call) changes
+    nothing: with those two removed, a run is update_process=False's, bit for bit."""
 
     def train_in_learner(self: DualSMC, gradient_steps: int, batch_size: int) -> None:
         if self._learner is None:
@@ -102,10 +111,13 @@ def test_without_the_lag_and_on_the_actors_random_streams_the_learner_reproduces
         self._learner.exchange(gradient_steps, batch_size)
 
     monkeypatch.setattr(DualSMC, "_train_in_learner", train_in_learner)
-    reference = tiny_model(learning_starts=30, seed=3, n_steps=3)
-    reference.learn(120)
-    model = tiny_model(learning_starts=30, seed=3, n_steps=3, update_process=True)
-    model.learn(120)
+    runs = []
+    for update_process in (False, True):  # (one after the other: a model's seed is set when it is built)
+        run = tiny_model(learning_starts=30, seed=3, n_steps=3, update_process=update_process)
+        run.learn(60)
+        run.learn(60, reset_num_timesteps=False)  # a new learner, from the first one's state
+        runs.append(run)
+    reference, model = runs
     assert model._n_updates == reference._n_updates == 90 and adam_steps(model) == adam_steps(reference) == {90}
     for a, b in zip(model.policy.parameters(), reference.policy.parameters(), strict=True):
         assert th.equal(a, b)
@@ -126,6 +138,24 @@ def test_acting_uses_the_parameters_of_one_update_earlier_and_learn_returns_with
     assert model._learner is None
     # the lag (and the learner's own random streams) change the run: it is not the synchronous one
     assert any(not th.equal(a, b) for a, b in zip(model.policy.parameters(), synchronous.policy.parameters(), strict=True))
+
+
+def test_the_no_lag_learner_applies_each_update_before_the_next_env_step(one_thread) -> None:
+    """The diagnostic learner (kind "inline-no-lag") keeps the learner's own random streams but not the lag: the
+    updates reach acting as they do with update_process off."""
+    record = Record()
+    model = tiny_model(learning_starts=20, update_process=True)
+    model._learner_kind = "inline-no-lag"
+    model.learn(50, callback=record)
+    assert record.n_updates == [0] * 21 + list(range(1, 30))  # one update earlier than the lagged learner's
+    assert isinstance(record.learners[-1], NoLagLearner) and model._n_updates == 30 and adam_steps(model) == {30}
+
+
+def test_an_unknown_learner_kind_is_named_in_the_error() -> None:
+    model = tiny_model(learning_starts=5, update_process=True)
+    model._learner_kind = "threads"
+    with pytest.raises(ValueError, match="Unknown learner kind 'threads'"):
+        model.learn(10)
 
 
 def test_the_learner_samples_from_an_exact_replica_of_the_replay_buffer(monkeypatch, one_thread) -> None:
@@ -292,3 +322,44 @@ def test_update_process_options_are_validated() -> None:
     env = VecNormalize(make_vec_env("FloorPositioning-v0", n_envs=1, seed=0), norm_obs=False)
     with pytest.raises(ValueError, match="VecNormalize"):
         tiny_model(env, update_process=True).learn(30)
+
+
+def run_learner_main(model: DualSMC, seed: int, tune_allocator: bool) -> None:
+    """The learner process's main loop, on a thread of this process (its RNGs are this process's): start, then stop."""
+    shared = th.zeros(2, sum(t.numel() for t in shared_tensors(model)))
+    actor_end, learner_end = (Connection(s.detach()) for s in socket.socketpair())
+    learner = threading.Thread(target=_learner_main, args=(learner_end, shared, 1, seed, tune_allocator))
+    learner.start()
+    actor_end.send_bytes(UpdateProcess._model_bytes(model))
+    actor_end.send_bytes(pack_buffer(model.replay_buffer))
+    assert _recv(actor_end) == ("ready", None)
+    _send(actor_end, ("stop", None))
+    learner.join(timeout=60)
+    assert not learner.is_alive()
+
+
+def test_the_learner_tunes_the_allocator_only_when_the_model_does(monkeypatch, one_thread) -> None:
+    from sb3_dualsmc.common import allocator
+
+    calls: list[int] = []
+    monkeypatch.setattr(allocator, "retain_freed_memory", lambda *args, **kwargs: calls.append(1) or True)
+    model = tiny_model(learning_starts=5)
+    for tune_allocator in (False, True):
+        run_learner_main(model, 0, tune_allocator)
+        assert len(calls) == int(tune_allocator)
+
+
+def test_each_learner_draws_from_the_seed_it_is_given_not_from_the_models_seed(one_thread) -> None:
+    """Loading the model copy seeds the RNGs with the model's seed; a learner seeded before it would repeat the same
+    random streams (replay indices, negatives, noise) in every learn call. Both learners seed after the load."""
+    model = tiny_model(seed=7, learning_starts=5)
+    main_torch, main_numpy = th.get_rng_state(), np.random.get_state()
+    for seed in (11, 12):
+        run_learner_main(model, seed, False)
+        assert th.initial_seed() == seed and np.random.get_state()[1][0] == np.random.RandomState(seed).get_state()[1][0]
+        inline = InlineLearner(model, 1, seed)
+        th.manual_seed(seed)
+        assert th.equal(inline.random_state[0], th.get_rng_state())
+        np.testing.assert_array_equal(inline.random_state[1][1], np.random.RandomState(seed).get_state()[1])
+    th.set_rng_state(main_torch)
+    np.random.set_state(main_numpy)

@@ -256,8 +256,9 @@ class DualSMC(OffPolicyAlgorithm):
         of 1 / (acting + update). Unlike threads, the two processes do not contend for Python's GIL. It pays where
         the update on one thread is shorter than acting plus the update taking turns: one env on a 2-core AMD EPYC,
         ``discriminator_negatives=8``, 25.2 → 30.9 env steps/s; at 4, 24.9 → 35.9; at 16 nothing, as the update on
-        one thread (44 ms) is then the bottleneck (docs/results.md, "Session 31's lever"). The updates draw from the learner's own random streams (seeded
-        from the model's torch RNG), so a run is reproducible under a seed but differs from the run without it.
+        one thread (44 ms) is then the bottleneck (docs/results.md, "Session 31's lever"). The updates draw from the
+        learner's own random streams (seeded from the model's torch RNG), so a run is reproducible under a seed but
+        differs from the run without it.
         While ``learn`` runs, acting and the learner get half of ``torch.get_num_threads()`` each (at least one).
         The learner starts at the first update of each ``learn`` call (the model and the whole replay buffer are
         pickled to a spawned interpreter: seconds, and the buffer's memory twice) and ends with it, handing back its
@@ -335,9 +336,11 @@ class DualSMC(OffPolicyAlgorithm):
     }
     policy: DualSMCPolicy
     replay_buffer: BeliefReplayBuffer
-    #: Run ``update_process``'s learner in this process (:class:`~sb3_dualsmc.dualsmc.update_process.InlineLearner`, the
-    #: same schedule and random streams): for tests and debugging
-    _learner_in_process: bool = False
+    #: Where ``update_process``'s learner runs: ``"process"``; ``"inline"``, in this process with the same schedule and
+    #: random streams (:class:`~sb3_dualsmc.dualsmc.update_process.InlineLearner`); ``"inline-no-lag"``, the same but each
+    #: update applied before the next env step (:class:`~sb3_dualsmc.dualsmc.update_process.NoLagLearner`). For tests
+    #: and diagnostics (``benchmarks/floor_positioning.py --learner``)
+    _learner_kind: str = "process"
 
     def __init__(
         self,
@@ -1287,7 +1290,7 @@ class DualSMC(OffPolicyAlgorithm):
         if self._learner is None:
             threads = self._split_threads() or 1
             seed = int(th.randint(2**62, (1,)))  # the learner's random streams, from the model's
-            self._learner = start_learner(self, threads, seed, in_process=self._learner_in_process)
+            self._learner = start_learner(self, threads, seed, kind=self._learner_kind)
         self._learner.exchange(gradient_steps, batch_size)
         if self.num_timesteps >= self._total_timesteps:
             self._learner.wait()  # learn()'s last update: no env step is left to overlap, and on_training_end must see it
@@ -1518,7 +1521,7 @@ class DualSMC(OffPolicyAlgorithm):
         acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "_planner_copies"]
         acting += ["_planner_copies_version", "last_plan", "last_summary", "last_belief_mean", "_update_pool"]
         acting += ["_thread_budget", "_pending_update", "_compiled_plans", "_compiled_transition", "_learner"]
-        acting += ["_learner_in_process"]
+        acting += ["_learner_kind"]
         return [*super()._excluded_save_params(), *acting]
 
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:

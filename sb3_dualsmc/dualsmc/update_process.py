@@ -185,6 +185,14 @@ class LearnerCore:
         return state
 
 
+def seed_learner(seed: int) -> None:
+    """Seed the learner's random streams (torch's and NumPy's global RNGs, which the updates draw from). The learner
+    calls it once its copy of the model is loaded: ``DualSMC.load`` seeds them with the model's own seed, so seeding
+    before it would give every learner (one per ``learn`` call) the same streams."""
+    th.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+
+
 def _send(conn: Connection, message: Any) -> None:
     """Send by plain pickle: ``Connection.send`` would share tensors' storage by file descriptor (torch's reductions),
     which only processes started by ``multiprocessing`` can receive."""
@@ -195,16 +203,17 @@ def _recv(conn: Connection) -> Any:
     return pickle.loads(conn.recv_bytes())
 
 
-def _learner_main(conn: Any, shared: th.Tensor, threads: int, seed: int) -> None:
-    """The learner process: answer the actor's requests until it says stop (or its end of the pipe closes)."""
+def _learner_main(conn: Any, shared: th.Tensor, threads: int, seed: int, tune_allocator: bool) -> None:
+    """The learner process: answer the actor's requests until it says stop (or its end of the pipe closes);
+    ``tune_allocator``: the model's ``tune_allocator`` is on (glibc's malloc keeps freed memory, as in the actor)."""
     try:
         th.set_num_threads(threads)
-        th.manual_seed(seed)
-        np.random.seed(seed % 2**32)
-        from sb3_dualsmc.common.allocator import retain_freed_memory
+        if tune_allocator:
+            from sb3_dualsmc.common.allocator import retain_freed_memory
 
-        retain_freed_memory()
+            retain_freed_memory()
         core = LearnerCore(conn.recv_bytes(), conn.recv_bytes(), shared, threads)
+        seed_learner(seed)  # after the load, which seeds the RNGs with the model's own seed
         _send(conn, ("ready", None))
         while True:
             kind, request = _recv(conn)
@@ -219,10 +228,11 @@ def _learner_main(conn: Any, shared: th.Tensor, threads: int, seed: int) -> None
 
 
 def learner_entry(argv: list[str]) -> None:
-    """``python -c`` entry of the learner process: argv is (socket fd, shared file, floats per slot, threads, seed)."""
-    fd, path, count, threads, seed = argv
+    """``python -c`` entry of the learner process: argv is (socket fd, shared file, floats per slot, threads, seed,
+    tune_allocator as 0 or 1)."""
+    fd, path, count, threads, seed, tune_allocator = argv
     shared = th.from_file(path, shared=True, size=2 * int(count), dtype=th.float32).view(2, int(count))
-    _learner_main(Connection(int(fd)), shared, int(threads), int(seed))
+    _learner_main(Connection(int(fd)), shared, int(threads), int(seed), tune_allocator == "1")
 
 
 class UpdateProcess:
@@ -263,7 +273,8 @@ class UpdateProcess:
             self.shared = shared
             parent, child = socket.socketpair()
             command = "import sys; from sb3_dualsmc.dualsmc.update_process import learner_entry; learner_entry(sys.argv[1:])"
-            args = [str(child.fileno()), path, str(count), str(threads), str(seed)]
+            tune = model.tune_allocator in (True, "auto")  # ("auto": on the CPU, where update_process runs)
+            args = [str(child.fileno()), path, str(count), str(threads), str(seed), str(int(tune))]
             environment = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
             self.process = subprocess.Popen([sys.executable, "-c", command, *args], pass_fds=[child.fileno()], env=environment)
             child.close()
@@ -409,9 +420,8 @@ class InlineLearner(UpdateProcess):
 
     def start(self, model: Any, threads: int, seed: int) -> None:
         main_torch, main_numpy = th.get_rng_state(), np.random.get_state()
-        th.manual_seed(seed)
-        np.random.seed(seed % 2**32)
         self.core = LearnerCore(self._model_bytes(model), pack_buffer(model.replay_buffer), self.shared, threads)
+        seed_learner(seed)  # after the load, as the learner process
         self.random_state = th.get_rng_state(), np.random.get_state()
         th.set_rng_state(main_torch)
         np.random.set_state(main_numpy)
@@ -441,19 +451,42 @@ class InlineLearner(UpdateProcess):
         self.requests.clear()
 
 
-def start_learner(model: Any, threads: int, seed: int, in_process: bool = False) -> UpdateProcess:
-    """The learner of ``model``: a process (:class:`UpdateProcess`) or, ``in_process``, an :class:`InlineLearner`."""
-    return (InlineLearner if in_process else UpdateProcess)(model, threads, seed)
+class NoLagLearner(InlineLearner):
+    """
+    :class:`InlineLearner` without the lag: each update runs, and reaches acting, before the next env step, as with
+    ``update_process`` off, but on the learner's own random streams. Against :class:`InlineLearner` (the learner
+    process's run exactly) it measures what the one-update lag alone changes in what is learned.
+    """
+
+    def exchange(self, gradient_steps: int, batch_size: int) -> None:
+        self.submit(gradient_steps, batch_size)
+        self._collect()
+        self._apply()
+
+
+#: The learners by ``kind`` (``DualSMC._learner_kind``)
+LEARNERS: dict[str, type[UpdateProcess]] = {"process": UpdateProcess, "inline": InlineLearner, "inline-no-lag": NoLagLearner}
+
+
+def start_learner(model: Any, threads: int, seed: int, kind: str = "process") -> UpdateProcess:
+    """The learner of ``model``: a process (:class:`UpdateProcess`), or one of the in-process learners for tests and
+    diagnostics (``kind`` ``"inline"``: :class:`InlineLearner`; ``"inline-no-lag"``: :class:`NoLagLearner`)."""
+    if kind not in LEARNERS:
+        raise ValueError(f"Unknown learner kind {kind!r}; expected one of {sorted(LEARNERS)}")
+    return LEARNERS[kind](model, threads, seed)
 
 
 __all__ = [
+    "LEARNERS",
     "BufferRows",
     "InlineLearner",
     "LearnerCore",
+    "NoLagLearner",
     "UpdateProcess",
     "buffer_arrays",
     "learner_entry",
     "pack_buffer",
+    "seed_learner",
     "shared_tensors",
     "start_learner",
     "unpack_buffer",
