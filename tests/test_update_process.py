@@ -77,13 +77,13 @@ def test_the_learner_process_computes_exactly_what_the_same_schedule_computes_in
     np.testing.assert_array_equal(process.replay_buffer.actions[:80], inline.replay_buffer.actions[:80])
 
 
-class ImmediateLearner(InlineLearner):
+class ImmediateLearner(NoLagLearner):
     """The learner's machinery (the model copied by save/load, the replica buffer fed by rows, the parameters handed
     back) without the lag and on the actor's own random streams: each update runs as soon as it is submitted."""
 
     def start(self, model: DualSMC, threads: int, seed: int) -> None:
-        torch_state, numpy_state = th.get_rng_state(), np.random.get_state()  # (building the copy draws initial weights)
-        self.core = LearnerCore(self._model_bytes(model), pack_buffer(model.replay_buffer), self.shared, threads)
+        torch_state, numpy_state = th.get_rng_state(), np.random.get_state()  # (building the copy seeds and draws)
+        self.core = LearnerCore(self._model_bytes(model), pack_buffer(model.replay_buffer), self.shared, threads, seed)
         th.set_rng_state(torch_state)
         np.random.set_state(numpy_state)
         self.requests = []
@@ -91,11 +91,6 @@ class ImmediateLearner(InlineLearner):
     def _receive(self, expected: str) -> dict:
         kind, request = self.requests.pop(0)
         return self.core.state() if kind == "state" else self.core.update(request)
-
-    def exchange(self, gradient_steps: int, batch_size: int) -> None:
-        self.submit(gradient_steps, batch_size)
-        self._collect()
-        self._apply()
 
 
 def test_without_the_lag_and_on_the_actors_random_streams_the_learner_reproduces_the_in_process_run(

@@ -1558,6 +1558,11 @@ class DualSMC(OffPolicyAlgorithm):
             tensors.append("log_ent_coef")
         return state_dicts, tensors
 
+    @property
+    def _tunes_allocator(self) -> bool:
+        """Whether ``learn`` (and ``update_process``'s learner) make glibc's malloc keep freed memory."""
+        return self.tune_allocator is True or (self.tune_allocator == "auto" and self.device.type == "cpu")
+
     def learn(
         self: SelfDualSMC,
         total_timesteps: int,
@@ -1567,7 +1572,7 @@ class DualSMC(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfDualSMC:
-        if self.tune_allocator is True or (self.tune_allocator == "auto" and self.device.type == "cpu"):
+        if self._tunes_allocator:
             retain_freed_memory()  # the update's large tensors reuse freed pages instead of faulting in new ones
         # With the parallel update, the caller's torch threads are shared out: half of them for acting and for each of
         # the update's two threads (restored afterwards).

@@ -146,12 +146,17 @@ class LearnerCore:
     :param shared: float32 tensor (2, n) of two slots, each all :func:`shared_tensors` of the model flattened (n
         floats), where the updates are published in turn
     :param threads: intra-op torch threads of the updates
+    :param seed: seed of the learner's random streams (torch's and NumPy's global RNGs, which the updates draw from),
+        applied once the copy is loaded: ``DualSMC.load`` seeds them with the model's own seed, so seeding before it
+        would give every learner (one per ``learn`` call) the same streams
     """
 
-    def __init__(self, model_bytes: bytes, buffer_bytes: bytes, shared: th.Tensor, threads: int) -> None:
+    def __init__(self, model_bytes: bytes, buffer_bytes: bytes, shared: th.Tensor, threads: int, seed: int) -> None:
         from sb3_dualsmc.dualsmc.dualsmc import DualSMC  # (this module is imported by dualsmc.py)
 
         self.model = DualSMC.load(io.BytesIO(model_bytes), device="cpu")
+        th.manual_seed(seed)
+        np.random.seed(seed % 2**32)
         self.model.update_process = False
         self.model.replay_buffer = unpack_buffer(buffer_bytes)
         self.model.set_logger(Logger(folder=None, output_formats=[]))
@@ -185,14 +190,6 @@ class LearnerCore:
         return state
 
 
-def seed_learner(seed: int) -> None:
-    """Seed the learner's random streams (torch's and NumPy's global RNGs, which the updates draw from). The learner
-    calls it once its copy of the model is loaded: ``DualSMC.load`` seeds them with the model's own seed, so seeding
-    before it would give every learner (one per ``learn`` call) the same streams."""
-    th.manual_seed(seed)
-    np.random.seed(seed % 2**32)
-
-
 def _send(conn: Connection, message: Any) -> None:
     """Send by plain pickle: ``Connection.send`` would share tensors' storage by file descriptor (torch's reductions),
     which only processes started by ``multiprocessing`` can receive."""
@@ -212,8 +209,7 @@ def _learner_main(conn: Any, shared: th.Tensor, threads: int, seed: int, tune_al
             from sb3_dualsmc.common.allocator import retain_freed_memory
 
             retain_freed_memory()
-        core = LearnerCore(conn.recv_bytes(), conn.recv_bytes(), shared, threads)
-        seed_learner(seed)  # after the load, which seeds the RNGs with the model's own seed
+        core = LearnerCore(conn.recv_bytes(), conn.recv_bytes(), shared, threads, seed)
         _send(conn, ("ready", None))
         while True:
             kind, request = _recv(conn)
@@ -273,8 +269,7 @@ class UpdateProcess:
             self.shared = shared
             parent, child = socket.socketpair()
             command = "import sys; from sb3_dualsmc.dualsmc.update_process import learner_entry; learner_entry(sys.argv[1:])"
-            tune = model.tune_allocator in (True, "auto")  # ("auto": on the CPU, where update_process runs)
-            args = [str(child.fileno()), path, str(count), str(threads), str(seed), str(int(tune))]
+            args = [str(child.fileno()), path, str(count), str(threads), str(seed), str(int(model._tunes_allocator))]
             environment = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
             self.process = subprocess.Popen([sys.executable, "-c", command, *args], pass_fds=[child.fileno()], env=environment)
             child.close()
@@ -420,8 +415,7 @@ class InlineLearner(UpdateProcess):
 
     def start(self, model: Any, threads: int, seed: int) -> None:
         main_torch, main_numpy = th.get_rng_state(), np.random.get_state()
-        self.core = LearnerCore(self._model_bytes(model), pack_buffer(model.replay_buffer), self.shared, threads)
-        seed_learner(seed)  # after the load, as the learner process
+        self.core = LearnerCore(self._model_bytes(model), pack_buffer(model.replay_buffer), self.shared, threads, seed)
         self.random_state = th.get_rng_state(), np.random.get_state()
         th.set_rng_state(main_torch)
         np.random.set_state(main_numpy)
@@ -486,7 +480,6 @@ __all__ = [
     "buffer_arrays",
     "learner_entry",
     "pack_buffer",
-    "seed_learner",
     "shared_tensors",
     "start_learner",
     "unpack_buffer",
