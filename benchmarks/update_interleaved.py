@@ -2,7 +2,7 @@
 The gradient update alone (``train(1)``, milliseconds) under two (or more) settings of one DualSMC attribute,
 interleaved in one process, at the paper's floor-positioning sizes (K = 100, N = 30, M = 3, H = 10, batch 64).
 
-    python benchmarks/update_interleaved.py --attribute _score_proposals_once --values false true [--threads 1]
+    python benchmarks/update_interleaved.py --attribute discriminator_negatives --values 8 4 [--threads 1]
         [--rounds 10] [--updates 40] [--kwargs JSON] [--label NAME] [--out benchmarks/results/update_interleaved.json]
 
 ``benchmarks/speed_interleaved.py`` measures ``learn`` (acting and the update taking turns); this measures what a

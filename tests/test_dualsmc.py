@@ -890,9 +890,8 @@ def test_uniform_negatives_add_states_drawn_over_the_whole_state_space_to_z_loss
     logs: dict = {}
     th.manual_seed(0)
     with_uniform = model._filter_losses(data, logs)[0].compute()  # Z's loss
-    (proposals, _), (states, logits) = scored[-2:]  # P's proposals scored once, for both losses; then the rest
-    assert proposals.shape == (16, 4, 2)
-    assert states.shape == (16, 1 + 4 + 64, 2)  # true state, K subsample, uniform states
+    states, logits = scored[-1]
+    assert states.shape == (16, 1 + 4 + 4 + 64, 2)  # true state, K subsample, proposals, uniform states
     uniform = states[:, -64:].reshape(-1, 2)
     low, high = th.as_tensor(model.state_space.low), th.as_tensor(model.state_space.high)
     assert bool(((uniform >= low) & (uniform <= high)).all())

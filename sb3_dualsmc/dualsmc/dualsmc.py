@@ -79,35 +79,33 @@ def _where(mask: th.Tensor, a: Any, b: Any) -> Any:
 class LossTerm(NamedTuple):
     """One loss of a gradient update: a function that computes it, and the parameters its gradient goes to (None:
     every leaf it reaches, by ``backward()``; a list: only those, by ``torch.autograd.grad``, so that a loss scored
-    by another network does not train that network). ``retain_graph``: its graph shares a forward pass with another
-    term's (Z's logits of P's proposals), which must still be there for that term's backward pass."""
+    by another network does not train that network)."""
 
     compute: Callable[[], th.Tensor]
     parameters: list[th.Tensor] | None = None
-    retain_graph: bool = False
 
 
 def _backward(term: LossTerm) -> None:
     """Accumulate the gradient of one loss term into its parameters' ``.grad``."""
-    _backward_loss(term.compute(), term.parameters, term.retain_graph)
+    _backward_loss(term.compute(), term.parameters)
 
 
-def _backward_loss(loss: th.Tensor, parameters: list[th.Tensor] | None, retain_graph: bool = False) -> None:
+def _backward_loss(loss: th.Tensor, parameters: list[th.Tensor] | None) -> None:
     if parameters is None:
-        loss.backward(retain_graph=retain_graph)
+        loss.backward()
         return
-    grads = th.autograd.grad(loss, parameters, allow_unused=True, retain_graph=retain_graph)
+    grads = th.autograd.grad(loss, parameters, allow_unused=True)
     for param, grad in zip(parameters, grads, strict=True):
         if grad is not None:
             param.grad = grad if param.grad is None else param.grad + grad
 
 
-def _backward_losses(losses: list[tuple[th.Tensor, LossTerm]], threads: int | None = None) -> None:
-    """The backward passes of losses whose forward passes have run (``async_update``'s worker), each with its term."""
+def _backward_losses(losses: list[tuple[th.Tensor, list[th.Tensor] | None]], threads: int | None = None) -> None:
+    """The backward passes of losses whose forward passes have run (``async_update``'s worker)."""
     if threads is not None:
         th.set_num_threads(threads)
-    for loss, term in losses:
-        _backward_loss(loss, term.parameters, term.retain_graph)
+    for loss, parameters in losses:
+        _backward_loss(loss, parameters)
 
 
 def _backward_all(terms: list[LossTerm], threads: int | None = None) -> None:
@@ -343,10 +341,6 @@ class DualSMC(OffPolicyAlgorithm):
     #: update applied before the next env step (:class:`~sb3_dualsmc.dualsmc.update_process.NoLagLearner`). For tests
     #: and diagnostics (``benchmarks/floor_positioning.py --learner``)
     _learner_kind: str = "process"
-    #: Z scores P's proposals in one forward pass that Z's and P's losses both read (the same gradients as two passes,
-    #: one detached for Z's loss and one for P's, up to the order of floating-point sums); False: the two passes. For
-    #: the test that compares them
-    _score_proposals_once: bool = True
 
     def __init__(
         self,
@@ -1131,13 +1125,8 @@ class DualSMC(OffPolicyAlgorithm):
         The adversarial filter's losses (eq. 2): Z scores the true state high and both the filter's particles and the
         proposer's particles low, each paired with its own observation o_t; P fools Z (non-saturating). The shared
         forward passes (Z's observation encoder, P's proposals) and every random draw run here; the returned terms
-        compute the two losses, which train disjoint parameters: Z's gradient is taken with respect to Z's parameters
-        only (P's particles are its inputs, not trained by it), and P's with respect to P's parameters only (Z scores
-        the proposals but is not trained by it).
-
-        With the adversarial proposer loss Z scores the proposals once, in a forward pass that both losses read (its
-        logits have the same values in either loss), instead of once detached for Z's loss and once more for P's: the
-        same gradients, one pass of n proposals per transition through Z's head fewer (``_score_proposals_once``).
+        compute the two losses, which train disjoint parameters: Z's loss sees P's particles detached, and P's
+        gradient is taken with respect to P's parameters only (Z scores the proposals but is not trained by it).
         """
         z_model, proposer = self.policy.observation_model, self.policy.proposer
         n_k = self.discriminator_negatives or self.n_particles
@@ -1153,15 +1142,11 @@ class DualSMC(OffPolicyAlgorithm):
             proposals = proposer(data.observations, n_k, image_feature=image_feature) if proposer is not None else None
         assert isinstance(self.particle_filter, ParticleFilter)  # these losses train the particle filter's networks
         condition = self.particle_filter.condition  # the filter's own: observed components as observed
-        proposal_logits = None  # Z's logits of the live proposals, read by both losses
-        candidates = [data.states.unsqueeze(1), particles]
         if proposals is not None:
             proposals = condition(proposals, data.observations)
-            if self.proposer_loss == "adversarial" and self._score_proposals_once:
-                with th.autocast(**autocast):
-                    proposal_logits = z_model.logits(features, proposals).float()
-            else:
-                candidates.append(proposals.detach())
+        candidates = [data.states.unsqueeze(1), particles]
+        if proposals is not None:
+            candidates.append(proposals.detach())
         n_u = self.discriminator_uniform_negatives
         if n_u > 0:  # a fixed reference: states uniform over the state space's box (given the observed components)
             low, high = self.policy.normalizer.low, self.policy.normalizer.high
@@ -1173,9 +1158,7 @@ class DualSMC(OffPolicyAlgorithm):
                 logits = z_model.logits(features, th.cat(candidates, dim=1)).float()
             real, fake_filter = logits[:, 0], logits[:, 1 : 1 + n_k]
             z_loss = -(F.logsigmoid(real) + F.logsigmoid(-fake_filter).mean(-1))
-            if proposal_logits is not None:
-                z_loss = z_loss - F.logsigmoid(-proposal_logits).mean(-1)
-            elif proposals is not None:
+            if proposals is not None:
                 z_loss = z_loss - F.logsigmoid(-logits[:, 1 + n_k : 1 + 2 * n_k]).mean(-1)
             if n_u > 0:
                 z_loss = z_loss - F.logsigmoid(-logits[:, -n_u:]).mean(-1)
@@ -1183,21 +1166,15 @@ class DualSMC(OffPolicyAlgorithm):
             logs.setdefault("observation_loss", []).append(float(z_loss.detach()))
             return z_loss
 
-        shared = proposal_logits is not None
-        z_parameters = [p for p in z_model.parameters() if p.requires_grad]
-        # (with the proposals live in Z's graph, Z's loss reaches P's parameters too: its gradient is restricted to Z's)
-        terms = [LossTerm(observation_loss, z_parameters if shared else None, retain_graph=shared)]
+        terms = [LossTerm(observation_loss)]
         if proposer is None or proposals is None:
             return terms
 
         def proposer_loss() -> th.Tensor:
             normalize = self.policy.normalizer
             if self.proposer_loss == "adversarial":  # non-saturating generator loss, scored by Z
-                if proposal_logits is not None:
-                    fooled = proposal_logits
-                else:
-                    with th.autocast(**autocast):
-                        fooled = z_model.logits(features.detach(), proposals).float()
+                with th.autocast(**autocast):
+                    fooled = z_model.logits(features.detach(), proposals).float()
                 loss = -F.logsigmoid(fooled).mean()
             elif self.proposer_loss == "l2":  # regressive PF: the proposals regress to the true state
                 loss = (normalize(proposals.float()) - normalize(data.states).unsqueeze(1)).pow(2).sum(-1).mean()
@@ -1209,11 +1186,7 @@ class DualSMC(OffPolicyAlgorithm):
             logs.setdefault("proposer_loss", []).append(float(loss.detach()))
             return loss
 
-        # P's own parameters: an image encoder that P reads (detached) is Z's, and P's loss does not train it (through
-        # the shared logits it would reach it by Z's features)
-        z_ids = {id(p) for p in z_parameters}
-        p_parameters = [p for p in proposer.parameters() if p.requires_grad and id(p) not in z_ids]
-        terms.append(LossTerm(proposer_loss, p_parameters, retain_graph=shared))
+        terms.append(LossTerm(proposer_loss, [p for p in proposer.parameters() if p.requires_grad]))
         return terms
 
     def _rl_losses(self, data: Any, logs: dict[str, list[float]], generator: th.Generator) -> th.Tensor:
@@ -1369,7 +1342,7 @@ class DualSMC(OffPolicyAlgorithm):
             if self.async_update and step == gradient_steps - 1:
                 # Every random draw and every forward pass runs here; the backward pass (which reads the saved
                 # tensors and writes only .grad) overlaps the next env step, and the optimizer step waits for it.
-                losses = [(term.compute(), term) for term in terms]
+                losses = [(term.compute(), term.parameters) for term in terms]
                 pool = self._update_pool
                 assert pool is not None
                 future = pool.submit(_backward_losses, losses, self._split_threads())
@@ -1548,7 +1521,7 @@ class DualSMC(OffPolicyAlgorithm):
         acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "_planner_copies"]
         acting += ["_planner_copies_version", "last_plan", "last_summary", "last_belief_mean", "_update_pool"]
         acting += ["_thread_budget", "_pending_update", "_compiled_plans", "_compiled_transition", "_learner"]
-        acting += ["_learner_kind", "_score_proposals_once"]
+        acting += ["_learner_kind"]
         return [*super()._excluded_save_params(), *acting]
 
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto") -> None:
