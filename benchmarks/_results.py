@@ -5,6 +5,7 @@ import json
 import os
 import platform
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -92,6 +93,36 @@ def run_stamp(seed: int) -> dict[str, Any]:
 
     stamp = {"machine": machine(), "threads": th.get_num_threads(), "seed": seed, "date": time.strftime("%Y-%m-%d %H:%M")}
     return {**stamp, "code": code_version()}
+
+
+def alternate_settings(
+    model: Any,
+    attribute: str,
+    values: list[Any],
+    rounds: int,
+    measure: Callable[[Any], float],
+    unit: str,
+    warm_up: Callable[[], None] | None = None,
+) -> dict[str, list[float]]:
+    """
+    One model's figure under each setting of one attribute, the settings alternating (this machine drifts by tens of
+    percent within minutes, so settings measured one after the other are not comparable): ``rounds`` times, for each
+    of ``values``, set ``model.<attribute>`` and call ``measure(value)``, after ``warm_up()`` once under each setting
+    (untimed). Every round's figure by value (as JSON), printed in ``unit`` as it comes. A missing attribute stops the
+    script with its name.
+    """
+    if not hasattr(model, attribute):
+        raise SystemExit(f"DualSMC has no attribute {attribute!r}")
+    for value in values if warm_up is not None else []:
+        setattr(model, attribute, value)
+        warm_up()
+    figures: dict[str, list[float]] = {json.dumps(v): [] for v in values}
+    for _ in range(rounds):
+        for value in values:
+            setattr(model, attribute, value)
+            figures[json.dumps(value)].append(measure(value))
+            print(f"{attribute}={json.dumps(value)}: {figures[json.dumps(value)][-1]} {unit}", flush=True)
+    return figures
 
 
 def write_labelled(results: dict[str, Any], label: str, out: str | Path, width: int = 20) -> None:

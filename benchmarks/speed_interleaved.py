@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import torch as th
-from _results import machine, paper_sizes_model, write_labelled  # benchmarks/_results.py (the script's folder is on sys.path)
+from _results import alternate_settings, paper_sizes_model, run_stamp, write_labelled  # benchmarks/_results.py
 from stable_baselines3.common.callbacks import BaseCallback
 
 
@@ -57,41 +57,35 @@ def main() -> None:
 
     values = [json.loads(v) for v in args.values]
     model = paper_sizes_model(args.n_envs, args.seed, json.loads(args.kwargs))
-    if not hasattr(model, args.attribute):
-        raise SystemExit(f"DualSMC has no attribute {args.attribute!r}")
     model.learning_starts = 0
-    for value in values:  # warm-up under every setting (a compiled planner compiles here, untimed)
-        setattr(model, args.attribute, value)
-        model.learn(10 * args.n_envs, reset_num_timesteps=False)
-    rounds: dict[str, list[float]] = {json.dumps(v): [] for v in values}
     startup: dict[str, list[float]] = {json.dumps(v): [] for v in values}
     skip = args.skip_steps // args.n_envs  # vector steps
-    for _ in range(args.rounds):
-        for value in values:
-            setattr(model, args.attribute, value)
-            clock = StepClock(skip)
-            start = time.perf_counter()
-            model.learn(args.chunk_steps, reset_num_timesteps=False, callback=clock if skip else None)
-            end = time.perf_counter()
-            begin = clock.at if skip else start
-            timed_steps = args.chunk_steps - skip * args.n_envs
-            rounds[json.dumps(value)].append(round(timed_steps / (end - begin), 2))
-            if skip:  # what the skipped steps took beyond their share at the timed rate
-                startup[json.dumps(value)].append(round((begin - start) - skip * args.n_envs * (end - begin) / timed_steps, 2))
-            print(f"{args.attribute}={json.dumps(value)}: {rounds[json.dumps(value)][-1]} env steps/s", flush=True)
+    timed_steps = args.chunk_steps - skip * args.n_envs
+
+    def measure(value: object) -> float:
+        clock = StepClock(skip)
+        start = time.perf_counter()
+        model.learn(args.chunk_steps, reset_num_timesteps=False, callback=clock if skip else None)
+        end = time.perf_counter()
+        begin = clock.at if skip else start
+        if skip:  # what the skipped steps took beyond their share at the timed rate
+            startup[json.dumps(value)].append(round((begin - start) - skip * args.n_envs * (end - begin) / timed_steps, 2))
+        return round(timed_steps / (end - begin), 2)
+
+    def warm_up() -> None:  # (a compiled planner compiles here, untimed)
+        model.learn(10 * args.n_envs, reset_num_timesteps=False)
+
+    rounds = alternate_settings(model, args.attribute, values, args.rounds, measure, "env steps/s", warm_up)
     results = {
         "attribute": args.attribute,
         "median_learn_steps_per_s": {k: float(np.median(v)) for k, v in rounds.items()},
         "rounds": rounds,
         "n_envs": args.n_envs,
-        "threads": args.threads,
         "chunk_steps": args.chunk_steps,
         "skip_steps": args.skip_steps,
         **({"startup_s": startup} if skip else {}),
         "kwargs": json.loads(args.kwargs),
-        "machine": machine(),
-        "seed": args.seed,
-        "date": time.strftime("%Y-%m-%d %H:%M"),
+        **run_stamp(args.seed),
     }
     for key, median in results["median_learn_steps_per_s"].items():
         print(f"median {args.attribute}={key}: {median:.1f} env steps/s")

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import torch as th
-from _results import machine, paper_sizes_model, write_labelled  # benchmarks/_results.py (on sys.path)
+from _results import alternate_settings, paper_sizes_model, run_stamp, write_labelled  # benchmarks/_results.py (on sys.path)
 
 from sb3_dualsmc.common.allocator import retain_freed_memory
 
@@ -43,32 +43,26 @@ def main() -> None:
 
     values = [json.loads(v) for v in args.values]
     model = paper_sizes_model(1, args.seed, json.loads(args.kwargs))
-    if not hasattr(model, args.attribute):
-        raise SystemExit(f"DualSMC has no attribute {args.attribute!r}")
     model.gradient_steps, model.learning_starts = 0, 0  # acting only: fill the buffer
     model.learn(args.fill_steps)
-    for value in values:  # warm-up under every setting
-        setattr(model, args.attribute, value)
+
+    def measure(_value: object) -> float:
+        model.train(2, model.batch_size)
+        start = time.perf_counter()
+        model.train(args.updates, model.batch_size)
+        return round((time.perf_counter() - start) / args.updates * 1e3, 2)
+
+    def warm_up() -> None:
         model.train(10, model.batch_size)
-    rounds: dict[str, list[float]] = {json.dumps(v): [] for v in values}
-    for _ in range(args.rounds):
-        for value in values:
-            setattr(model, args.attribute, value)
-            model.train(2, model.batch_size)
-            start = time.perf_counter()
-            model.train(args.updates, model.batch_size)
-            rounds[json.dumps(value)].append(round((time.perf_counter() - start) / args.updates * 1e3, 2))
-        print("  ".join(f"{args.attribute}={k}: {v[-1]} ms" for k, v in rounds.items()), flush=True)
+
+    rounds = alternate_settings(model, args.attribute, values, args.rounds, measure, "ms per update", warm_up)
     results = {
         "attribute": args.attribute,
         "median_update_ms": {k: float(np.median(v)) for k, v in rounds.items()},
         "rounds": rounds,
-        "threads": args.threads,
         "updates_per_round": args.updates,
         "kwargs": json.loads(args.kwargs),
-        "machine": machine(),
-        "seed": args.seed,
-        "date": time.strftime("%Y-%m-%d %H:%M"),
+        **run_stamp(args.seed),
     }
     for key, median in results["median_update_ms"].items():
         print(f"median {args.attribute}={key}: {median:.2f} ms per update")
