@@ -13,29 +13,42 @@ after the other in separate processes are not comparable. Here one model learns 
 at each step or update, e.g. ``parallel_update``). One gradient update per env step, as ``benchmarks/speed.py``.
 With ``--skip-steps S`` each round is timed from its S-th env step, leaving out what each ``learn`` call pays once
 (``update_process`` starts its learner process at the first update), whose seconds are reported as ``startup_s``.
+With ``update_process`` on, ``learner_wait_ms`` is the mean time the actor waited for each update over the timed steps
+(the logger's ``time/learner_wait_ms``): which side of the split bounds it.
 """
 
 import argparse
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch as th
 from _results import alternate_settings, paper_sizes_model, run_stamp, write_labelled  # benchmarks/_results.py
 from stable_baselines3.common.callbacks import BaseCallback
 
+WAIT_KEY = "time/learner_wait_ms"
+
+
+def wait_total(logger: Any) -> tuple[float, int]:
+    """The summed actor waits (ms) and their count that ``logger`` holds (``record_mean`` keeps the mean and count)."""
+    count = logger.name_to_count.get(WAIT_KEY, 0)
+    return logger.name_to_value.get(WAIT_KEY, 0.0) * count, count
+
 
 class StepClock(BaseCallback):
-    """Records when the ``skip``-th env step of a ``learn`` call ends (``learn`` counts one step per vector step)."""
+    """Records when the ``skip``-th env step of a ``learn`` call ends (``learn`` counts one step per vector step), and
+    the actor's waits for the learner logged until then."""
 
     def __init__(self, skip: int) -> None:
         super().__init__()
-        self.skip, self.at = skip, None
+        self.skip, self.at, self.waits = skip, None, (0.0, 0)
 
     def _on_step(self) -> bool:
         if self.n_calls == self.skip:
             self.at = time.perf_counter()
+            self.waits = wait_total(self.model.logger)
         return True
 
 
@@ -62,11 +75,19 @@ def main() -> None:
     skip = args.skip_steps // args.n_envs  # vector steps
     timed_steps = args.chunk_steps - skip * args.n_envs
 
+    waits: dict[str, list[float]] = {json.dumps(v): [] for v in values}
+
     def measure(value: object) -> float:
         clock = StepClock(skip)
         start = time.perf_counter()
-        model.learn(args.chunk_steps, reset_num_timesteps=False, callback=clock if skip else None)
+        # no log dump inside the chunk: the logger keeps the mean actor wait over all of it
+        model.learn(args.chunk_steps, reset_num_timesteps=False, callback=clock, log_interval=10**9)
         end = time.perf_counter()
+        (total, count), (skipped, skipped_count) = wait_total(model.logger), clock.waits
+        if count > skipped_count:
+            waits[json.dumps(value)].append(round((total - skipped) / (count - skipped_count), 2))
+            wait = waits[json.dumps(value)][-1]
+            print(f"{args.attribute}={json.dumps(value)}: the actor waited {wait} ms per update for the learner", flush=True)
         begin = clock.at if skip else start
         if skip:  # what the skipped steps took beyond their share at the timed rate
             startup[json.dumps(value)].append(round((begin - start) - skip * args.n_envs * (end - begin) / timed_steps, 2))
@@ -84,6 +105,7 @@ def main() -> None:
         "chunk_steps": args.chunk_steps,
         "skip_steps": args.skip_steps,
         **({"startup_s": startup} if skip else {}),
+        **({"learner_wait_ms": {k: v for k, v in waits.items() if v}} if any(waits.values()) else {}),
         "kwargs": json.loads(args.kwargs),
         **run_stamp(args.seed),
     }

@@ -4,6 +4,7 @@ import os
 import signal
 import socket
 import threading
+import time
 from multiprocessing.connection import Connection
 
 import numpy as np
@@ -17,6 +18,7 @@ from tiny import tiny_model
 
 from sb3_dualsmc import DualSMC
 from sb3_dualsmc.common.buffers import BeliefDictReplayBuffer
+from sb3_dualsmc.dualsmc import update_process as update_process_module
 from sb3_dualsmc.dualsmc.update_process import (
     BufferRows,
     InlineLearner,
@@ -358,3 +360,31 @@ def test_each_learner_draws_from_the_seed_it_is_given_not_from_the_models_seed(o
         np.testing.assert_array_equal(inline.random_state[1][1], np.random.RandomState(seed).get_state()[1])
     th.set_rng_state(main_torch)
     np.random.set_state(main_numpy)
+
+
+class SlowLearner(InlineLearner):
+    """The inline learner, with each update's answer 30 ms late (a learner slower than acting)."""
+
+    def _receive(self, expected: str):
+        if expected == "update":
+            time.sleep(0.03)
+        return super()._receive(expected)
+
+
+def test_the_actor_logs_how_long_it_waited_for_each_update(monkeypatch, one_thread) -> None:
+    """``time/learner_wait_ms`` says which side bounds the split: the mean over the updates applied of how long the
+    actor waited for each answer."""
+    monkeypatch.setitem(update_process_module.LEARNERS, "slow", SlowLearner)
+    model = tiny_model(learning_starts=20, update_process=True)
+    model._learner_kind = "slow"
+    model.learn(40, log_interval=10**9)  # no dump: the logger still holds the mean and its count
+    assert model._n_updates == 20
+    assert model.logger.name_to_count["time/learner_wait_ms"] == 20  # one wait per train call, each recorded once
+    assert model.logger.name_to_value["time/learner_wait_ms"] >= 30.0
+
+
+def test_the_learner_processs_wait_is_logged_too(one_thread) -> None:
+    model = learner_model(False, learning_starts=20)
+    model.learn(40, log_interval=10**9)
+    wait = model.logger.name_to_value["time/learner_wait_ms"]
+    assert model.logger.name_to_count["time/learner_wait_ms"] == 20 and np.isfinite(wait) and wait >= 0.0

@@ -24,6 +24,9 @@ reference that the tests compare the process against.
 The learner starts at the first ``train`` call of each ``learn`` (a spawned interpreter, the model and the whole
 replay buffer pickled to it: a few seconds) and stops when ``learn`` returns, after sending back its optimizer states,
 so that the model is complete for ``save`` and the next ``learn``.
+
+The logger's ``time/learner_wait_ms`` is the mean time the actor waited for each update's answer: near zero, acting is
+the slower side (a faster planner would pay, e.g. ``compile_planner``); near the update's own time, the learner is.
 """
 
 import copy
@@ -34,6 +37,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import time
 import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
@@ -344,11 +348,18 @@ class UpdateProcess:
         self.model._n_updates = result["n_updates"]
         for key, value, exclude in result["logs"]:
             self.model.logger.record(key, value, exclude=exclude)
+        # Which side bounds the split: near 0 the actor is the slower one (the learner waits for its requests); a wait
+        # near the update's time means the learner is (with the inline learners, the update itself is the wait)
+        self.model.logger.record_mean("time/learner_wait_ms", result["wait_ms"])
 
     def _collect(self) -> None:
-        """Wait for the pending update's answer and keep it (its parameters wait in the shared tensor)."""
+        """Wait for the pending update's answer and keep it (its parameters wait in the shared tensor), with how long
+        the actor waited for it."""
         if self.pending:
-            self.result = {**self._receive("update"), "slot": self.pending_slot}
+            start = time.perf_counter()
+            answer = self._receive("update")
+            wait_ms = (time.perf_counter() - start) * 1e3
+            self.result = {**answer, "slot": self.pending_slot, "wait_ms": wait_ms}
             self.pending = False
 
     def _copy_parameters(self, slot: int) -> None:
