@@ -2,10 +2,12 @@
 Does ``torch.compile`` pay for DualSMC's gradient update (the filter's losses, eq. 2) at the paper's floor sizes?
 A probe, not a package option.
 
-    python benchmarks/compile_update_probe.py [--threads 1] [--rounds 3] [--out benchmarks/results/compile_update_probe.json]
+    python benchmarks/compile_update_probe.py [--threads 1] [--rounds 3] [--negatives 16] [--chunk 240]
+        [--out benchmarks/results/compile_update_probe.json]
 
 Session 15 found the update slower when Z's and P's heads were compiled. This probe finds why and what a workaround
-is worth, in one process (one env, ``discriminator_negatives=16``, bf16 autocast as ``learn`` uses it on AMX):
+is worth, in one process (one env, ``discriminator_negatives=--negatives``, bf16 autocast as ``learn`` uses it on
+AMX, float32 elsewhere):
 
 1. **Micro-kernels** on 262,144 floats (the size of one hidden layer's activations of Z's batch, 64 × 16 × 256):
    ``relu(x)``, ``x * 2 + 1`` and the mask ``x <= 0``, eager and compiled. Inductor's CPU code stores a boolean mask
@@ -16,7 +18,7 @@ is worth, in one process (one env, ``discriminator_negatives=16``, bf16 autocast
    every ``nn.ReLU`` replaced, inside the compiled graph only, by a ReLU whose backward multiplies by ``sign(out)``
    (no boolean is saved: the same gradient, exactly).
 3. **``learn``'s rate** (env steps per second, one env, ``compile_planner=True``), in alternating rounds of
-   ``--chunk`` steps: the eager filter losses against the compiled ones with the sign ReLU.
+   ``--chunk`` steps: the eager filter losses against the compiled ones with the sign ReLU (``--chunk 0`` skips it).
 
 All random draws happen outside the compiled graph, so both versions consume the global RNG alike.
 """
@@ -73,15 +75,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--chunk", type=int, default=240, help="learn steps per round and version")
+    parser.add_argument("--chunk", type=int, default=240, help="learn steps per round and version (0: no learn rounds)")
+    parser.add_argument("--negatives", type=int, default=16, help="discriminator_negatives (n of each kind per transition)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--label", default="current")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "compile_update_probe.json"))
     args = parser.parse_args()
     th.set_num_threads(args.threads)
-    results: dict[str, Any] = {"threads": args.threads, **micro(200)}
+    results: dict[str, Any] = {"threads": args.threads, "negatives": args.negatives, **micro(200)}
 
-    n_k = 16
+    n_k = args.negatives
     model = paper_sizes_model(1, args.seed, {"discriminator_negatives": n_k, "compile_planner": True})
     model.predict(model.get_env().reset())
     model.policy.set_training_mode(True)
@@ -142,9 +145,10 @@ def main() -> None:
         return steps / (time.perf_counter() - start)
 
     model.learning_starts = 0
-    learn_rate(eager_filter_losses, EAGER_RELU, 50)  # warm-up: the planner compiles for learn's thread count
-    learn_rate(compiled_filter_losses, sign_relu_when_compiling, 50)
-    for r in range(args.rounds):
+    if args.chunk > 0:
+        learn_rate(eager_filter_losses, EAGER_RELU, 50)  # warm-up: the planner compiles for learn's thread count
+        learn_rate(compiled_filter_losses, sign_relu_when_compiling, 50)
+    for r in range(args.rounds if args.chunk > 0 else 0):
         results[f"learn_eager_steps_per_s_{r}"] = learn_rate(eager_filter_losses, EAGER_RELU, args.chunk)
         results[f"learn_compiled_sign_relu_steps_per_s_{r}"] = learn_rate(
             compiled_filter_losses, sign_relu_when_compiling, args.chunk

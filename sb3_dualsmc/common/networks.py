@@ -30,6 +30,37 @@ LOG_STD_MIN = -20.0
 LOG_STD_MAX = 2.0
 
 
+class _SignBackwardReLU(th.autograd.Function):
+    """max(x, 0) whose backward is grad · sign(out): the same gradient as ReLU's (the sign of a ReLU output is 0 or
+    1), computed from the saved float output instead of a saved boolean mask."""
+
+    @staticmethod
+    def forward(ctx: Any, x: th.Tensor) -> th.Tensor:
+        out = x.clamp_min(0)
+        ctx.save_for_backward(out)
+        return out
+
+    @staticmethod
+    def backward(ctx: Any, grad: th.Tensor) -> th.Tensor:
+        (out,) = ctx.saved_tensors
+        return grad * th.sign(out)
+
+
+class ReLU(nn.ReLU):
+    """
+    ``nn.ReLU``, except inside a ``torch.compile`` graph that records gradients: there its backward multiplies by
+    sign(out) (:class:`_SignBackwardReLU`, the same gradient). ReLU's own backward saves a boolean mask, which the C++
+    that inductor generates for CPUs stores ~20× slower than eager (262,144 floats: 2,992 µs against 118;
+    docs/results.md, session 20), enough to make a compiled update slower than eager. Eager, and without gradients,
+    it is ``nn.ReLU``.
+    """
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        if th.compiler.is_compiling() and th.is_grad_enabled():
+            return _SignBackwardReLU.apply(x)
+        return super().forward(x)
+
+
 class OutputLinear(nn.Linear):
     """
     An ``nn.Linear`` that always computes in float32, also inside a reduced-precision ``torch.autocast`` region: the
@@ -42,7 +73,7 @@ class OutputLinear(nn.Linear):
             return super().forward(x.float())
 
 
-def mlp(input_dim: int, hidden: list[int], output_dim: int, activation: type[nn.Module] = nn.ReLU) -> nn.Sequential:
+def mlp(input_dim: int, hidden: list[int], output_dim: int, activation: type[nn.Module] = ReLU) -> nn.Sequential:
     """
     A fully connected network ``input -> hidden[0] -> ... -> hidden[-1] -> output`` with ``activation`` between layers.
 
@@ -79,7 +110,7 @@ class SplitInputMLP(nn.Module):
             raise ValueError("SplitInputMLP needs at least one hidden layer")
         self.first_a = nn.Linear(dim_a, hidden[0])
         self.first_b = nn.Linear(dim_b, hidden[0], bias=False)
-        self.rest = nn.Sequential(nn.ReLU(), mlp(hidden[0], hidden[1:], output_dim))
+        self.rest = nn.Sequential(ReLU(), mlp(hidden[0], hidden[1:], output_dim))
 
     def forward(self, a: th.Tensor, b: th.Tensor) -> th.Tensor:
         """
@@ -305,7 +336,7 @@ class MLPEncoder(nn.Sequential):
     """
 
     def __init__(self, obs_dim: int, arch: list[int], feature_dim: int) -> None:
-        super().__init__(mlp(obs_dim, arch, feature_dim), nn.ReLU())
+        super().__init__(mlp(obs_dim, arch, feature_dim), ReLU())
         self.output_dim = feature_dim
 
     def forward(self, obs: th.Tensor, image_feature: th.Tensor | None = None) -> th.Tensor:
@@ -332,18 +363,18 @@ class ImageEncoder(nn.Module):
         channels = image_shape[0]
         self.convs = nn.Sequential(
             nn.Conv2d(channels, 16, 3, stride=2),
-            nn.ReLU(),
+            ReLU(),
             nn.Conv2d(16, 32, 3, stride=2),
-            nn.ReLU(),
+            ReLU(),
             nn.MaxPool2d(2),
             nn.Conv2d(32, 64, 3, stride=last_stride),
-            nn.ReLU(),
+            ReLU(),
             nn.Dropout(dropout),
             nn.Flatten(),
         )
         with th.no_grad():
             n_flat = self.convs(th.zeros(1, *image_shape)).shape[-1]
-        self.fc = nn.Sequential(nn.Linear(n_flat, feature_dim), nn.ReLU())
+        self.fc = nn.Sequential(nn.Linear(n_flat, feature_dim), ReLU())
         self.output_dim = feature_dim
 
     def forward(self, image: th.Tensor) -> th.Tensor:
@@ -568,6 +599,17 @@ class Proposer(nn.Module):
         n = feature.shape[0]
         noise = gen.randn((n, n_samples, self.noise_dim), generator, feature.device, feature.dtype)
         return self.normalizer.squash(self.head(feature, noise))
+
+    def propose(self, obs: Observation, noise: th.Tensor) -> th.Tensor:
+        """
+        Proposals from given noise (what :meth:`forward` computes after drawing it; no draw here, e.g. inside a
+        compiled graph).
+
+        :param obs: observations, shape (B, obs_dim)
+        :param noise: ε, shape (B, n_samples, noise_dim)
+        :return: proposed states, shape (B, n_samples, state_dim)
+        """
+        return self.normalizer.squash(self.head(self.encoder(obs, None), noise))
 
 
 class TransitionModel(nn.Module):

@@ -23,7 +23,13 @@ from torch.nn import functional as F
 from sb3_dualsmc.common import generators as gen
 from sb3_dualsmc.common.allocator import retain_freed_memory
 from sb3_dualsmc.common.buffers import BeliefDictReplayBuffer, BeliefReplayBuffer
-from sb3_dualsmc.common.networks import Observation, observation_batch_size, reduced_precision_copy, refresh_copy
+from sb3_dualsmc.common.networks import (
+    Observation,
+    frozen_call,
+    observation_batch_size,
+    reduced_precision_copy,
+    refresh_copy,
+)
 from sb3_dualsmc.common.particle_filter import (
     Belief,
     BeliefSummary,
@@ -64,6 +70,69 @@ _GEMM_TEMPLATE_OPTIONS: dict[str, Any] = {
 def _sample_next_states(transition: nn.Module, states: th.Tensor, actions: th.Tensor) -> th.Tensor:
     """s' ~ T(s, a) on the global RNG (what ``compile_filter`` compiles for the filter's prediction)."""
     return transition.sample(states, actions)[0]
+
+
+def _filter_loss_values(
+    z_model: nn.Module,
+    proposer: nn.Module | None,
+    condition: Callable[[th.Tensor, Any], th.Tensor],
+    observations: th.Tensor,
+    hidden: tuple[th.Tensor, th.Tensor],
+    states: th.Tensor,
+    particles: th.Tensor,
+    noise: th.Tensor | None,
+    uniform: th.Tensor | None,
+    proposer_loss: str,
+    density_bandwidth: float,
+    normalize: nn.Module,
+    autocast: dict[str, Any],
+) -> tuple[th.Tensor, th.Tensor | None]:
+    """
+    The adversarial filter's two losses (eq. 2) from given draws, as :meth:`DualSMC._filter_losses` computes them, in
+    one function that ``compile_filter_losses`` compiles. P's loss is scored by Z with Z's parameters detached
+    (``frozen_call``) and Z's loss sees P's proposals detached, so the gradient of their sum trains each network by
+    its own loss only.
+
+    :param observations: o_t, shape (B, obs_dim)
+    :param hidden: Z's LSTM state before o_t, each (B, layers, hidden)
+    :param states: the true states, (B, D)
+    :param particles: the filter's particles used as negatives, (B, n, D)
+    :param noise: P's noise ε, (B, n, noise_dim), None without a proposer
+    :param uniform: uniform negatives (not yet conditioned), (B, n_u, D), or None
+    :param normalize: the policy's state normaliser (the "l2" and "density" proposer losses compare normalised states)
+    :return: Z's loss and P's loss (None without a proposer)
+    """
+    n_k = particles.shape[1]
+    with th.autocast(**autocast):
+        features, _ = z_model.encode(observations, hidden)
+        proposals = proposer.propose(observations, noise) if proposer is not None and noise is not None else None
+    candidates = [states.unsqueeze(1), particles]
+    if proposals is not None:
+        proposals = condition(proposals, observations)
+        candidates.append(proposals.detach())
+    if uniform is not None:
+        candidates.append(condition(uniform, observations))
+    with th.autocast(**autocast):
+        logits = z_model.logits(features, th.cat(candidates, dim=1)).float()
+    z_loss = -(F.logsigmoid(logits[:, 0]) + F.logsigmoid(-logits[:, 1 : 1 + n_k]).mean(-1))
+    if proposals is not None:
+        z_loss = z_loss - F.logsigmoid(-logits[:, 1 + n_k : 1 + 2 * n_k]).mean(-1)
+    if uniform is not None:
+        z_loss = z_loss - F.logsigmoid(-logits[:, -uniform.shape[1] :]).mean(-1)
+    z_loss = z_loss.mean()
+    if proposals is None:
+        return z_loss, None
+    if proposer_loss == "adversarial":  # non-saturating generator loss, scored by a frozen Z
+        with th.autocast(**autocast):
+            scored = z_model.normalizer.features(proposals)
+            fooled = frozen_call(z_model.head, features.detach(), scored).squeeze(-1).float()
+        return z_loss, -F.logsigmoid(fooled).mean()
+    sq = (normalize(proposals.float()) - normalize(states).unsqueeze(1)).pow(2).sum(-1)
+    if proposer_loss == "l2":
+        return z_loss, sq.mean()
+    h, d = density_bandwidth, proposals.shape[-1]  # density: −log of the true state's likelihood under the mixture
+    log_kernel = -0.5 * sq / h**2 - d * math.log(h) - 0.5 * d * math.log(2 * math.pi)
+    return z_loss, -(th.logsumexp(log_kernel, dim=1) - math.log(n_k)).mean()
 
 
 def _where(mask: th.Tensor, a: Any, b: Any) -> Any:
@@ -295,6 +364,13 @@ class DualSMC(OffPolicyAlgorithm):
         update, 0.55-0.80 → 0.31-0.38 ms per prediction; with both options one env acts in 3.4-3.6 ms (9.0 with
         ``compile_planner=True`` alone). Without a particle filter (``full_observation``, ``filter_type="lstm"``) it
         does nothing
+    :param compile_filter_losses: compute the adversarial filter's losses in each gradient update (eq. 2: Z's LSTM
+        step and head on the true state and the 2n negatives, P's proposals and their score by Z, forward and
+        backward) through ``torch.compile``, with every ReLU's backward as grad · sign(out) inside the graph
+        (:class:`sb3_dualsmc.common.networks.ReLU`): the same losses and gradients up to float rounding, from the same
+        draws (they stay outside the graph, in eager's order). The first update of each batch shape compiles (about
+        a minute; later processes reuse inductor's cache). Needs a C++ compiler on CPU. Flat (vector) observations
+        only; without a particle filter (``full_observation``, ``filter_type="lstm"``) it does nothing
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
     :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π (eq. 3).
@@ -381,6 +457,7 @@ class DualSMC(OffPolicyAlgorithm):
         tune_allocator: bool | str = "auto",
         compile_planner: bool | str = False,
         compile_filter: bool = False,
+        compile_filter_losses: bool = False,
         full_observation: bool = False,
         planner_entropy_coef: str | float = "auto",
         ent_coef: str | float = "auto",
@@ -451,6 +528,8 @@ class DualSMC(OffPolicyAlgorithm):
         self.tune_allocator = tune_allocator
         self.compile_planner = compile_planner
         self.compile_filter = compile_filter
+        self.compile_filter_losses = compile_filter_losses
+        self._compiled_filter_losses: Callable[..., tuple[th.Tensor, th.Tensor | None]] | None = None
         self._update_pool: ThreadPoolExecutor | None = None
         self._pending_update: _PendingUpdate | None = None
         self._thread_budget: int | None = None  # the caller's torch threads, while learn() runs
@@ -578,6 +657,8 @@ class DualSMC(OffPolicyAlgorithm):
             raise ValueError(f"compile_planner must be True, False or 'max-autotune', got {self.compile_planner!r}")
         if not isinstance(self.compile_filter, bool | np.bool_):
             raise ValueError(f"compile_filter must be True or False, got {self.compile_filter!r}")
+        if not isinstance(self.compile_filter_losses, bool | np.bool_):
+            raise ValueError(f"compile_filter_losses must be True or False, got {self.compile_filter_losses!r}")
         if not 0.0 <= float(self.exploration_episodes) <= 1.0:
             raise ValueError(f"exploration_episodes is a probability in [0, 1], got {self.exploration_episodes!r}")
         if not 0.0 <= float(self.proposer_fraction) <= 1.0:
@@ -734,6 +815,7 @@ class DualSMC(OffPolicyAlgorithm):
         "tune_allocator",
         "compile_planner",
         "compile_filter",
+        "compile_filter_losses",
     )
 
     def set_hyperparameters(self, **changes: Any) -> None:
@@ -1136,6 +1218,8 @@ class DualSMC(OffPolicyAlgorithm):
             particles = particles.gather(1, keep.unsqueeze(-1).expand(-1, -1, particles.shape[-1]))
         autocast = {"device_type": self.device.type, "dtype": self._autocast_dtype or th.float32}
         autocast["enabled"] = self._autocast_dtype is not None
+        if self.compile_filter_losses:
+            return self._compiled_filter_loss_terms(data, logs, particles, autocast)
         with th.autocast(**autocast):
             image_feature = z_model.image_feature(data.observations)  # an image encoder shared with P runs once
             features, _ = z_model.encode(data.observations, (data.hidden_h, data.hidden_c), image_feature)
@@ -1188,6 +1272,45 @@ class DualSMC(OffPolicyAlgorithm):
 
         terms.append(LossTerm(proposer_loss, [p for p in proposer.parameters() if p.requires_grad]))
         return terms
+
+    def _compiled_filter_loss_terms(
+        self, data: Any, logs: dict[str, list[float]], particles: th.Tensor, autocast: dict[str, Any]
+    ) -> list[LossTerm]:
+        """
+        :meth:`_filter_losses` through ``torch.compile`` (``compile_filter_losses``): the draws here, in eager's
+        order (the subsample of the particles before this, then P's noise, then the uniform negatives), the losses in
+        one compiled function (:func:`_filter_loss_values`), one term whose gradient trains Z by Z's loss and P by P's.
+        """
+        if isinstance(data.observations, dict):
+            raise ValueError("compile_filter_losses supports flat (vector) observations, not Dict observations")
+        z_model, proposer = self.policy.observation_model, self.policy.proposer
+        n_k, batch = particles.shape[1], particles.shape[0]
+        noise = None
+        if proposer is not None and self.proposer_loss != "none":
+            noise = th.randn(batch, n_k, proposer.noise_dim, device=self.device)  # (B, n, noise_dim), as P draws it
+        n_u, uniform = self.discriminator_uniform_negatives, None
+        if n_u > 0:
+            low, high = self.policy.normalizer.low, self.policy.normalizer.high
+            uniform = low + (high - low) * th.rand(batch, n_u, low.shape[0], device=self.device)
+        if self._compiled_filter_losses is None:
+            self._compiled_filter_losses = th.compile(_filter_loss_values, dynamic=False)
+        assert isinstance(self.particle_filter, ParticleFilter)
+        inputs = (data.observations, (data.hidden_h, data.hidden_c), data.states, particles, noise, uniform)
+        config = (self.proposer_loss, float(self.density_bandwidth), self.policy.normalizer, autocast)
+
+        def losses() -> th.Tensor:
+            compiled = self._compiled_filter_losses
+            assert compiled is not None
+            # Z's LSTM step reads an nn.LSTM's parameters (not its forward), which dynamo traces only with allow_rnn
+            with th._dynamo.config.patch(allow_rnn=True):
+                z_loss, p_loss = compiled(z_model, proposer, self.particle_filter.condition, *inputs, *config)
+            logs.setdefault("observation_loss", []).append(float(z_loss.detach()))
+            if p_loss is None:
+                return z_loss
+            logs.setdefault("proposer_loss", []).append(float(p_loss.detach()))
+            return z_loss + p_loss
+
+        return [LossTerm(losses)]
 
     def _rl_losses(self, data: Any, logs: dict[str, list[float]], generator: th.Generator) -> th.Tensor:
         """
@@ -1521,6 +1644,7 @@ class DualSMC(OffPolicyAlgorithm):
         acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "_planner_copies"]
         acting += ["_planner_copies_version", "last_plan", "last_summary", "last_belief_mean", "_update_pool"]
         acting += ["_thread_budget", "_pending_update", "_compiled_plans", "_compiled_transition", "_learner"]
+        acting += ["_compiled_filter_losses"]
         acting += ["_learner_kind"]
         return [*super()._excluded_save_params(), *acting]
 
