@@ -46,6 +46,13 @@ class _SignBackwardReLU(th.autograd.Function):
         return grad * th.sign(out)
 
 
+def relu(x: th.Tensor) -> th.Tensor:
+    """``torch.relu``, with the backward of :class:`ReLU` inside a compiled graph that records gradients."""
+    if th.compiler.is_compiling() and th.is_grad_enabled():
+        return _SignBackwardReLU.apply(x)
+    return th.relu(x)
+
+
 class ReLU(nn.ReLU):
     """
     ``nn.ReLU``, except inside a ``torch.compile`` graph that records gradients: there its backward multiplies by
@@ -56,9 +63,7 @@ class ReLU(nn.ReLU):
     """
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        if th.compiler.is_compiling() and th.is_grad_enabled():
-            return _SignBackwardReLU.apply(x)
-        return super().forward(x)
+        return relu(x)
 
 
 class OutputLinear(nn.Linear):
@@ -721,7 +726,7 @@ class TwinCritic(nn.Module):
         n_layers = len(self.weights)
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             if i < n_layers - 1:
-                x = th.relu(template_matmul(x.to(w.dtype), w) + b) if self.separate_bias else th.relu(th.baddbmm(b, x, w))
+                x = relu(template_matmul(x.to(w.dtype), w) + b) if self.separate_bias else relu(th.baddbmm(b, x, w))
             else:  # the output layer in float32, also under reduced-precision autocast (see OutputLinear)
                 with th.autocast(x.device.type, enabled=False):
                     x = template_matmul(x.float(), w) + b if self.separate_bias else th.baddbmm(b, x.float(), w)
@@ -761,15 +766,21 @@ class BeliefActor(nn.Module):
         return mean, th.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
 
     def sample(
-        self, top_states: th.Tensor, mean_state: th.Tensor, generator: gen.RandomSource = None
+        self,
+        top_states: th.Tensor,
+        mean_state: th.Tensor,
+        generator: gen.RandomSource = None,
+        noise: th.Tensor | None = None,
     ) -> tuple[th.Tensor, th.Tensor]:
         """
         Reparameterised sample a = tanh(μ + σ ε) and its log-probability (with the tanh correction).
 
+        :param noise: ε, shape (..., action_dim), instead of drawing it from ``generator`` (e.g. in a compiled graph)
         :return: actions (..., action_dim) in [-1, 1] and log π(a | ·), shape (...)
         """
         mean, log_std = self.distribution(top_states, mean_state)
-        noise = gen.randn(mean.shape, generator, mean.device, mean.dtype)
+        if noise is None:
+            noise = gen.randn(mean.shape, generator, mean.device, mean.dtype)
         pre_tanh = mean + th.exp(log_std) * noise
         action = th.tanh(pre_tanh)
         # log N(u; μ, σ) − log(1 − tanh(u)²), the latter written stably as 2 (log 2 − u − softplus(−2u))

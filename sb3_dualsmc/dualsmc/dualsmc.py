@@ -89,7 +89,7 @@ def _filter_loss_values(
 ) -> tuple[th.Tensor, th.Tensor | None]:
     """
     The adversarial filter's two losses (eq. 2) from given draws, as :meth:`DualSMC._filter_losses` computes them, in
-    one function that ``compile_filter_losses`` compiles. P's loss is scored by Z with Z's parameters detached
+    one function that ``compile_update`` compiles. P's loss is scored by Z with Z's parameters detached
     (``frozen_call``) and Z's loss sees P's proposals detached, so the gradient of their sum trains each network by
     its own loss only.
 
@@ -133,6 +133,46 @@ def _filter_loss_values(
     h, d = density_bandwidth, proposals.shape[-1]  # density: −log of the true state's likelihood under the mixture
     log_kernel = -0.5 * sq / h**2 - d * math.log(h) - 0.5 * d * math.log(2 * math.pi)
     return z_loss, -(th.logsumexp(log_kernel, dim=1) - math.log(n_k)).mean()
+
+
+def _rl_loss_values(
+    policy: nn.Module,
+    data: Any,
+    inputs: tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor],
+    noises: tuple[th.Tensor, th.Tensor],
+    ent_coef: th.Tensor,
+) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+    """
+    The losses of T (and its reward head), the critic Q and the policy π (Algorithm 2, line 6 and SAC on the belief)
+    from given noise, as :meth:`DualSMC._rl_losses` computes them (eager, or compiled by ``compile_update``).
+
+    :param data: the replay batch
+    :param inputs: what π sees of the next belief and of the belief (mean (B, D), top-M (B, M, D) each)
+    :param noises: π's noise ε for the next action and for the action scored by Q, each (B, action_dim)
+    :param ent_coef: α (detached)
+    :return: T's loss, the reward head's, Q's, π's, and log π of π's actions (detached, for α's loss)
+    """
+    next_mean, next_top, mean, top = inputs
+    # Transition model T_ψ: Gaussian likelihood of s' − s, and its reward head (Algorithm 2, line 6), on the one-step
+    # transition (s_t, a_t, r_t, s_{t+1}) even when the critic's targets are n-step returns.
+    log_prob, predicted_reward = policy.transition_model.log_prob(data.states, data.actions, data.step_next_states)
+    transition_loss = -log_prob.mean()
+    # Huber: ±100 rewards must not swamp the NLL
+    reward_loss = F.smooth_l1_loss(predicted_reward, data.step_rewards.squeeze(-1))
+
+    # Critic Q_ω on the true state (SAC; the policy's next action comes from the next belief).
+    with th.no_grad():
+        next_actions, next_log_pi = policy.actor.sample(next_top, next_mean, noise=noises[0])
+        next_q = policy.critic_target.min_q(data.next_states, next_actions) - ent_coef * next_log_pi
+        rewards, dones = data.rewards.squeeze(-1), data.dones.squeeze(-1)
+        target_q = rewards + (1.0 - dones) * data.discounts.squeeze(-1) * next_q  # γ^n for n-step returns
+    current_q = policy.critic(data.states, data.actions)
+    critic_loss = 0.5 * ((current_q - target_q.unsqueeze(0)) ** 2).mean(-1).sum()
+
+    # Policy π_ρ on the belief, scored by the critic (parameters frozen) on the true state.
+    actions_pi, log_pi = policy.actor.sample(top, mean, noise=noises[1])
+    actor_loss = (ent_coef * log_pi - policy.critic.min_q(data.states, actions_pi, frozen=True)).mean()
+    return transition_loss, reward_loss, critic_loss, actor_loss, log_pi.detach()
 
 
 def _where(mask: th.Tensor, a: Any, b: Any) -> Any:
@@ -364,13 +404,16 @@ class DualSMC(OffPolicyAlgorithm):
         update, 0.55-0.80 → 0.31-0.38 ms per prediction; with both options one env acts in 3.4-3.6 ms (9.0 with
         ``compile_planner=True`` alone). Without a particle filter (``full_observation``, ``filter_type="lstm"``) it
         does nothing
-    :param compile_filter_losses: compute the adversarial filter's losses in each gradient update (eq. 2: Z's LSTM
-        step and head on the true state and the 2n negatives, P's proposals and their score by Z, forward and
-        backward) through ``torch.compile``, with every ReLU's backward as grad · sign(out) inside the graph
-        (:class:`sb3_dualsmc.common.networks.ReLU`): the same losses and gradients up to float rounding, from the same
-        draws (they stay outside the graph, in eager's order). The first update of each batch shape compiles (about
-        a minute; later processes reuse inductor's cache). Needs a C++ compiler on CPU. Flat (vector) observations
-        only; without a particle filter (``full_observation``, ``filter_type="lstm"``) it does nothing
+    :param compile_update: compute each gradient update's losses through ``torch.compile``, forward and backward:
+        the adversarial filter's (eq. 2: Z's LSTM step and head on the true state and the 2n negatives, P's proposals
+        and their score by Z) and the others' (T's, Q's and π's; α's stays eager), with every ReLU's backward as
+        grad · sign(out) inside the graphs (:class:`sb3_dualsmc.common.networks.ReLU`: inductor's CPU code stores
+        ReLU's boolean mask ~20× slower than eager). The same losses and gradients up to float rounding, from the
+        same draws (they stay outside the graphs, in eager's order). One env at the paper's floor sizes, one thread,
+        4 + 4 negatives, the filter's losses alone: 32.6 → 27.9 ms per update (docs/results.md, "Session 34"). The
+        first update of each batch shape compiles (seconds to a minute; later processes reuse inductor's cache), also
+        in ``update_process``'s learner at each ``learn``. Needs a C++ compiler on CPU. The filter's losses need flat
+        (vector) observations (Dict observations raise an error); the LSTM filter's loss stays eager
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
     :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π (eq. 3).
@@ -457,7 +500,7 @@ class DualSMC(OffPolicyAlgorithm):
         tune_allocator: bool | str = "auto",
         compile_planner: bool | str = False,
         compile_filter: bool = False,
-        compile_filter_losses: bool = False,
+        compile_update: bool = False,
         full_observation: bool = False,
         planner_entropy_coef: str | float = "auto",
         ent_coef: str | float = "auto",
@@ -528,8 +571,9 @@ class DualSMC(OffPolicyAlgorithm):
         self.tune_allocator = tune_allocator
         self.compile_planner = compile_planner
         self.compile_filter = compile_filter
-        self.compile_filter_losses = compile_filter_losses
+        self.compile_update = compile_update
         self._compiled_filter_losses: Callable[..., tuple[th.Tensor, th.Tensor | None]] | None = None
+        self._compiled_rl_losses: Callable[..., tuple[th.Tensor, ...]] | None = None
         self._update_pool: ThreadPoolExecutor | None = None
         self._pending_update: _PendingUpdate | None = None
         self._thread_budget: int | None = None  # the caller's torch threads, while learn() runs
@@ -657,8 +701,8 @@ class DualSMC(OffPolicyAlgorithm):
             raise ValueError(f"compile_planner must be True, False or 'max-autotune', got {self.compile_planner!r}")
         if not isinstance(self.compile_filter, bool | np.bool_):
             raise ValueError(f"compile_filter must be True or False, got {self.compile_filter!r}")
-        if not isinstance(self.compile_filter_losses, bool | np.bool_):
-            raise ValueError(f"compile_filter_losses must be True or False, got {self.compile_filter_losses!r}")
+        if not isinstance(self.compile_update, bool | np.bool_):
+            raise ValueError(f"compile_update must be True or False, got {self.compile_update!r}")
         if not 0.0 <= float(self.exploration_episodes) <= 1.0:
             raise ValueError(f"exploration_episodes is a probability in [0, 1], got {self.exploration_episodes!r}")
         if not 0.0 <= float(self.proposer_fraction) <= 1.0:
@@ -815,7 +859,7 @@ class DualSMC(OffPolicyAlgorithm):
         "tune_allocator",
         "compile_planner",
         "compile_filter",
-        "compile_filter_losses",
+        "compile_update",
     )
 
     def set_hyperparameters(self, **changes: Any) -> None:
@@ -1218,7 +1262,7 @@ class DualSMC(OffPolicyAlgorithm):
             particles = particles.gather(1, keep.unsqueeze(-1).expand(-1, -1, particles.shape[-1]))
         autocast = {"device_type": self.device.type, "dtype": self._autocast_dtype or th.float32}
         autocast["enabled"] = self._autocast_dtype is not None
-        if self.compile_filter_losses:
+        if self.compile_update:
             return self._compiled_filter_loss_terms(data, logs, particles, autocast)
         with th.autocast(**autocast):
             image_feature = z_model.image_feature(data.observations)  # an image encoder shared with P runs once
@@ -1277,12 +1321,12 @@ class DualSMC(OffPolicyAlgorithm):
         self, data: Any, logs: dict[str, list[float]], particles: th.Tensor, autocast: dict[str, Any]
     ) -> list[LossTerm]:
         """
-        :meth:`_filter_losses` through ``torch.compile`` (``compile_filter_losses``): the draws here, in eager's
+        :meth:`_filter_losses` through ``torch.compile`` (``compile_update``): the draws here, in eager's
         order (the subsample of the particles before this, then P's noise, then the uniform negatives), the losses in
         one compiled function (:func:`_filter_loss_values`), one term whose gradient trains Z by Z's loss and P by P's.
         """
         if isinstance(data.observations, dict):
-            raise ValueError("compile_filter_losses supports flat (vector) observations, not Dict observations")
+            raise ValueError("compile_update supports flat (vector) observations, not Dict observations")
         z_model, proposer = self.policy.observation_model, self.policy.proposer
         n_k, batch = particles.shape[1], particles.shape[0]
         noise = None
@@ -1319,31 +1363,23 @@ class DualSMC(OffPolicyAlgorithm):
         detached, and Q scores π's actions with its parameters frozen). Their noise comes from ``generator``.
         """
         policy = self.policy
-        rewards, dones = data.rewards.squeeze(-1), data.dones.squeeze(-1)
-        # Transition model T_ψ: Gaussian likelihood of s' − s, and its reward head (Algorithm 2, line 6), on the one-step
-        # transition (s_t, a_t, r_t, s_{t+1}) even when the critic's targets are n-step returns.
-        log_prob, predicted_reward = policy.transition_model.log_prob(data.states, data.actions, data.step_next_states)
-        transition_loss = -log_prob.mean()
-        # Huber: ±100 rewards must not swamp the NLL
-        reward_loss = F.smooth_l1_loss(predicted_reward, data.step_rewards.squeeze(-1))
-
-        # Critic Q_ω on the true state (SAC; the policy's next action comes from the next belief).
         ent_coef = self.log_ent_coef.detach().exp() if self.log_ent_coef is not None else self.ent_coef_tensor
-        with th.no_grad():
-            next_mean, next_top = self._belief_input(data.next_belief_mean, data.next_top_states)
-            next_actions, next_log_pi = policy.actor.sample(next_top, next_mean, generator)
-            next_q = policy.critic_target.min_q(data.next_states, next_actions) - ent_coef * next_log_pi
-            target_q = rewards + (1.0 - dones) * data.discounts.squeeze(-1) * next_q  # γ^n for n-step returns
-        current_q = policy.critic(data.states, data.actions)
-        critic_loss = 0.5 * ((current_q - target_q.unsqueeze(0)) ** 2).mean(-1).sum()
-
-        # Policy π_ρ on the belief, scored by the critic (parameters frozen) on the true state.
-        belief_mean, top_states = self._belief_input(data.belief_mean, data.top_states)
-        actions_pi, log_pi = policy.actor.sample(top_states, belief_mean, generator)
-        actor_loss = (ent_coef * log_pi - policy.critic.min_q(data.states, actions_pi, frozen=True)).mean()
+        inputs = (
+            *self._belief_input(data.next_belief_mean, data.next_top_states),
+            *self._belief_input(data.belief_mean, data.top_states),
+        )
+        # π's noise for the next action, then for the action Q scores (the order in which π's two samples draw it)
+        shape = (data.states.shape[0], policy.actor.action_dim)
+        noises = (gen.randn(shape, generator, self.device), gen.randn(shape, generator, self.device))
+        losses = _rl_loss_values
+        if self.compile_update:
+            if self._compiled_rl_losses is None:
+                self._compiled_rl_losses = th.compile(_rl_loss_values, dynamic=False)
+            losses = self._compiled_rl_losses
+        transition_loss, reward_loss, critic_loss, actor_loss, log_pi = losses(policy, data, inputs, noises, ent_coef)
         total_loss = transition_loss + reward_loss + critic_loss + actor_loss
         if self.log_ent_coef is not None:
-            ent_coef_loss = -(self.log_ent_coef * (log_pi.detach() + self.target_entropy_value)).mean()
+            ent_coef_loss = -(self.log_ent_coef * (log_pi + self.target_entropy_value)).mean()
             total_loss = total_loss + ent_coef_loss
             logs.setdefault("ent_coef_loss", []).append(float(ent_coef_loss.detach()))
         for name, value in (
@@ -1644,7 +1680,7 @@ class DualSMC(OffPolicyAlgorithm):
         acting = ["particle_filter", "planner", "_belief", "_summary", "_last_states", "_planner_copies"]
         acting += ["_planner_copies_version", "last_plan", "last_summary", "last_belief_mean", "_update_pool"]
         acting += ["_thread_budget", "_pending_update", "_compiled_plans", "_compiled_transition", "_learner"]
-        acting += ["_compiled_filter_losses"]
+        acting += ["_compiled_filter_losses", "_compiled_rl_losses"]
         acting += ["_learner_kind"]
         return [*super()._excluded_save_params(), *acting]
 

@@ -1,0 +1,108 @@
+"""``compile_update``: the gradient update's losses through ``torch.compile`` give eager's gradients from eager's draws."""
+
+import numpy as np
+import pytest
+import torch as th
+from test_image_policy import image_model
+from tiny import tiny_model
+
+from sb3_dualsmc import DualSMC
+from sb3_dualsmc.dualsmc.dualsmc import _backward
+
+N_NEGATIVES = 4
+
+
+def update_gradients(
+    model: DualSMC, seed: int, part: str = "filter"
+) -> tuple[dict[str, th.Tensor], dict[str, list[float]], th.Tensor]:
+    """The gradients (by parameter name) of the filter's losses (``part`` "filter") or of the others ("rl"), their
+    logged values, and the next draws of the global RNG and of the RL losses' generator, from one sampled batch under
+    ``seed``."""
+    policy = model.policy
+    th.manual_seed(seed)
+    np.random.seed(seed)  # (the replay buffer samples with NumPy)
+    data = model.replay_buffer.sample(model.batch_size)
+    logs: dict[str, list[float]] = {}
+    policy.optimizer.zero_grad(set_to_none=True)
+    if model.log_ent_coef is not None:
+        model.log_ent_coef.grad = None
+    generator = th.Generator().manual_seed(seed)  # the RL losses' noise
+    if part == "filter":
+        for term in model._filter_losses(data, logs):
+            _backward(term)
+    else:
+        model._rl_losses(data, logs, generator).backward()
+    grads = {name: p.grad.clone() for name, p in policy.named_parameters() if p.grad is not None}
+    if model.log_ent_coef is not None and model.log_ent_coef.grad is not None:
+        grads["log_ent_coef"] = model.log_ent_coef.grad.clone()
+    policy.optimizer.zero_grad(set_to_none=True)
+    return grads, logs, th.cat([th.rand(1), th.rand(1, generator=generator)])
+
+
+CASES = [
+    ("filter", {}),
+    ("filter", {"discriminator_uniform_negatives": 3}),
+    ("filter", {"proposer_loss": "l2"}),
+    ("rl", {}),
+    ("rl", {"planner": "smcp"}),
+]
+
+
+@pytest.mark.parametrize("part, kwargs", CASES)
+def test_compiled_losses_give_the_eager_gradients_from_the_same_draws(part, kwargs) -> None:
+    """compile_update: the same losses, the same gradient of each parameter (to float rounding) and the same
+    draws from the global RNG as eager, with the sign-backward ReLU inside the graph."""
+    model = tiny_model(discriminator_negatives=N_NEGATIVES, learning_starts=40, **kwargs)
+    model.learn(50)
+    eager_grads, eager_logs, eager_next = update_gradients(model, 7, part)
+    model.compile_update = True
+    grads, logs, next_draw = update_gradients(model, 7, part)
+    compiled = model._compiled_filter_losses if part == "filter" else model._compiled_rl_losses
+    assert compiled is not None  # (it ran compiled)
+    assert th.equal(next_draw, eager_next)
+    assert set(grads) == set(eager_grads) and grads  # the same parameters trained
+    for name, grad in grads.items():
+        th.testing.assert_close(grad, eager_grads[name], rtol=1e-4, atol=1e-6, msg=name)
+    assert logs.keys() == eager_logs.keys()
+    for key in logs:
+        assert logs[key] == pytest.approx(eager_logs[key], rel=1e-5)
+
+
+def test_compiled_filter_losses_refuse_dict_observations() -> None:
+    model = image_model(discriminator_negatives=N_NEGATIVES, learning_starts=10, compile_update=True)
+    with pytest.raises(ValueError, match="compile_update supports flat"):
+        model.learn(12)
+
+
+def test_a_seeded_run_with_a_compiled_update_is_reproducible_and_trains_the_filter(tmp_path) -> None:
+    runs = []
+    for _ in range(2):
+        model = tiny_model(discriminator_negatives=N_NEGATIVES, learning_starts=20, compile_update=True)
+        start = {name: p.detach().clone() for name, p in model.policy.named_parameters()}
+        model.learn(30)
+        runs.append(model)
+    first, second = runs
+    assert first._compiled_filter_losses is not None
+    for (name, a), b in zip(first.policy.named_parameters(), second.policy.parameters(), strict=True):
+        assert th.equal(a, b), name
+    moved = {name for name, p in second.policy.named_parameters() if not th.equal(p, start[name])}
+    assert any(name.startswith("observation_model.") for name in moved)
+    assert any(name.startswith("proposer.") for name in moved)
+    # saved as a setting; the compiled function is not saved
+    first.save(tmp_path / "model.zip")
+    loaded = DualSMC.load(tmp_path / "model.zip")
+    assert loaded.compile_update is True and loaded._compiled_filter_losses is None
+
+
+def test_the_learner_compiles_the_filter_losses_when_the_model_does() -> None:
+    model = tiny_model(discriminator_negatives=N_NEGATIVES, learning_starts=20, compile_update=True, update_process=True)
+    model._learner_kind = "inline"  # (the learner process's core, built from the saved model in this process)
+    record = []
+    model.learn(25, callback=lambda *_: record.append(model._learner) or True)
+    core = next(learner for learner in record if learner is not None).core
+    assert core.model.compile_update is True and core.model._compiled_filter_losses is not None
+
+
+def test_compile_update_is_validated() -> None:
+    with pytest.raises(ValueError, match="compile_update must be True or False"):
+        tiny_model(compile_update="yes")
