@@ -14,9 +14,10 @@ AMX, float32 elsewhere):
    through ``VecMask<float>::store(bool*)`` (the generic ``Vectorized<bool>`` of torch's headers), which here is
    ~20× slower than eager; ReLU's backward (``threshold_backward``) saves exactly such a mask.
 2. **The filter's losses, forward and backward** (Z's LSTM step and head on 1 + 16 + 16 candidates, P's proposals and
-   its adversarial loss scored by a frozen Z, as in ``DualSMC._filter_losses``): eager; compiled; and compiled with
-   every ``nn.ReLU`` replaced, inside the compiled graph only, by a ReLU whose backward multiplies by ``sign(out)``
-   (no boolean is saved: the same gradient, exactly).
+   its adversarial loss scored by a frozen Z, as in ``DualSMC._filter_losses``): eager; compiled with a plain ReLU
+   (the package's ``networks.ReLU`` patched to ``torch.relu``, whose backward saves a boolean mask); and compiled with
+   the package's ReLU, whose backward inside a compiled graph multiplies by ``sign(out)`` (no boolean is saved: the
+   same gradient, exactly). Z's LSTM step is traced with dynamo's ``allow_rnn`` (without it the graph breaks there).
 3. **``learn``'s rate** (env steps per second, one env, ``compile_planner=True``), in alternating rounds of
    ``--chunk`` steps: the eager filter losses against the compiled ones with the sign ReLU (``--chunk 0`` skips it).
 
@@ -34,30 +35,18 @@ import torch.nn.functional as F
 from _results import paper_sizes_model, run_stamp, timed, write_labelled
 from torch import nn
 
-from sb3_dualsmc.common.networks import frozen_call
+from sb3_dualsmc.common.networks import ReLU, frozen_call
 from sb3_dualsmc.dualsmc.dualsmc import LossTerm
 
 
-class SignBackwardReLU(th.autograd.Function):
-    """ReLU whose backward is ``grad * sign(out)``: it saves the float output, never a boolean mask."""
-
-    @staticmethod
-    def forward(ctx: Any, x: th.Tensor) -> th.Tensor:
-        out = x.clamp_min(0)
-        ctx.save_for_backward(out)
-        return out
-
-    @staticmethod
-    def backward(ctx: Any, grad: th.Tensor) -> th.Tensor:
-        (out,) = ctx.saved_tensors
-        return grad * th.sign(out)
+def plain_relu(self: nn.Module, x: th.Tensor) -> th.Tensor:
+    """ReLU with its own backward (a saved boolean mask), also inside a compiled graph: the "stock" version."""
+    return th.relu(x)
 
 
-EAGER_RELU = nn.ReLU.forward
-
-
-def sign_relu_when_compiling(self: nn.ReLU, x: th.Tensor) -> th.Tensor:
-    return SignBackwardReLU.apply(x) if th.compiler.is_compiling() else EAGER_RELU(self, x)
+#: the package's ReLU (``sb3_dualsmc.common.networks.ReLU``): its backward is grad · sign(out) inside compiled graphs
+SIGN_RELU = ReLU.forward
+EAGER_RELU = plain_relu
 
 
 def micro(repeats: int) -> dict[str, float]:
@@ -114,32 +103,38 @@ def main() -> None:
     inputs = (data.observations, data.hidden_h, data.hidden_c, data.states, *draws(data))
     stock = th.compile(losses, dynamic=False)
     # a copy of the function with its own code object: dynamo caches graphs per code object, and its guards do not
-    # see nn.ReLU.forward being swapped, so the two versions need two code objects
+    # see ReLU.forward being swapped, so the two versions need two code objects
     code = losses.__code__.replace(co_name="losses_sign_relu")
     signed = th.compile(types.FunctionType(code, losses.__globals__, code.co_name, None, losses.__closure__), dynamic=False)
 
     def run(fn: Any, relu: Any) -> None:
-        nn.ReLU.forward = relu
-        sum(fn(*inputs)).backward()
+        ReLU.forward = relu
+        with th._dynamo.config.patch(allow_rnn=True):
+            sum(fn(*inputs)).backward()
 
     start = time.perf_counter()
     run(stock, EAGER_RELU)
-    run(signed, sign_relu_when_compiling)
+    run(signed, SIGN_RELU)
     results["compile_s"] = time.perf_counter() - start
     for r in range(args.rounds):
         results[f"filter_eager_ms_{r}"] = timed(lambda: run(losses, EAGER_RELU), 40, 3)
         results[f"filter_compiled_ms_{r}"] = timed(lambda: run(stock, EAGER_RELU), 40, 3)
-        results[f"filter_compiled_sign_relu_ms_{r}"] = timed(lambda: run(signed, sign_relu_when_compiling), 40, 3)
+        results[f"filter_compiled_sign_relu_ms_{r}"] = timed(lambda: run(signed, SIGN_RELU), 40, 3)
         print({k: round(v, 2) for k, v in results.items() if k.endswith(f"_{r}")}, flush=True)
 
     eager_filter_losses = model._filter_losses
 
     def compiled_filter_losses(data: Any, logs: dict[str, list[float]]) -> list[LossTerm]:
         batch_inputs = (data.observations, data.hidden_h, data.hidden_c, data.states, *draws(data))
-        return [LossTerm(lambda: sum(signed(*batch_inputs)))]
+
+        def loss() -> th.Tensor:
+            with th._dynamo.config.patch(allow_rnn=True):
+                return sum(signed(*batch_inputs))
+
+        return [LossTerm(loss)]
 
     def learn_rate(filter_losses: Any, relu: Any, steps: int) -> float:
-        model._filter_losses, nn.ReLU.forward = filter_losses, relu
+        model._filter_losses, ReLU.forward = filter_losses, relu
         start = time.perf_counter()
         model.learn(steps, reset_num_timesteps=False)
         return steps / (time.perf_counter() - start)
@@ -147,14 +142,12 @@ def main() -> None:
     model.learning_starts = 0
     if args.chunk > 0:
         learn_rate(eager_filter_losses, EAGER_RELU, 50)  # warm-up: the planner compiles for learn's thread count
-        learn_rate(compiled_filter_losses, sign_relu_when_compiling, 50)
+        learn_rate(compiled_filter_losses, SIGN_RELU, 50)
     for r in range(args.rounds if args.chunk > 0 else 0):
         results[f"learn_eager_steps_per_s_{r}"] = learn_rate(eager_filter_losses, EAGER_RELU, args.chunk)
-        results[f"learn_compiled_sign_relu_steps_per_s_{r}"] = learn_rate(
-            compiled_filter_losses, sign_relu_when_compiling, args.chunk
-        )
+        results[f"learn_compiled_sign_relu_steps_per_s_{r}"] = learn_rate(compiled_filter_losses, SIGN_RELU, args.chunk)
         print({k: round(v, 1) for k, v in results.items() if k.startswith("learn") and k.endswith(f"_{r}")}, flush=True)
-    nn.ReLU.forward = EAGER_RELU
+    ReLU.forward = SIGN_RELU
     results.update(run_stamp(args.seed))
     write_labelled(results, args.label, args.out)
 
