@@ -106,3 +106,23 @@ def test_the_learner_compiles_the_filter_losses_when_the_model_does() -> None:
 def test_compile_update_is_validated() -> None:
     with pytest.raises(ValueError, match="compile_update must be True or False"):
         tiny_model(compile_update="yes")
+
+
+def test_the_networks_relu_has_relus_gradient_inside_a_compiled_graph() -> None:
+    """networks.ReLU's backward inside a compiled graph (grad · sign(out)) is ReLU's, exactly, zeros and negatives
+    included; eager it is nn.ReLU."""
+    from sb3_dualsmc.common.networks import ReLU
+
+    x = th.tensor([-2.0, -0.5, 0.0, 0.25, 3.0]).repeat(4)
+    weights = th.arange(x.numel(), dtype=th.float32)
+
+    def loss(module, x):
+        return (module(x) * weights).sum()
+
+    grads = []
+    for module, fn in ((th.nn.ReLU(), loss), (ReLU(), th.compile(loss, dynamic=False))):
+        leaf = x.clone().requires_grad_(True)
+        fn(module, leaf).backward()
+        grads.append(leaf.grad)
+    assert th.equal(grads[0], grads[1]) and th.equal(grads[1] != 0, x > 0)
+    assert th.equal(ReLU()(x), th.relu(x))
