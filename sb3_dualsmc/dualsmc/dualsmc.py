@@ -72,6 +72,32 @@ def _sample_next_states(transition: nn.Module, states: th.Tensor, actions: th.Te
     return transition.sample(states, actions)[0]
 
 
+def _discriminator_loss(logits: th.Tensor, n_k: int, n_proposals: int, n_uniform: int) -> th.Tensor:
+    """
+    Z's loss (eq. 2) from its logits (B, 1 + n_k + n_proposals + n_uniform): the true state scored high, each kind of
+    negative (the filter's n_k particles, P's proposals, the uniform states) scored low, averaged within its kind.
+    """
+    z_loss = -(F.logsigmoid(logits[:, 0]) + F.logsigmoid(-logits[:, 1 : 1 + n_k]).mean(-1))
+    if n_proposals:
+        z_loss = z_loss - F.logsigmoid(-logits[:, 1 + n_k : 1 + n_k + n_proposals]).mean(-1)
+    if n_uniform:
+        z_loss = z_loss - F.logsigmoid(-logits[:, -n_uniform:]).mean(-1)
+    return z_loss.mean()
+
+
+def _regression_proposer_loss(
+    proposals: th.Tensor, states: th.Tensor, normalize: nn.Module, kind: str, bandwidth: float
+) -> th.Tensor:
+    """P's loss without Z: ``kind`` "l2" (the proposals (B, n, D) regress to the true state (B, D), normalised) or
+    "density" (−log of the true state's likelihood under the proposals' Gaussian mixture of ``bandwidth``, DPF)."""
+    sq = (normalize(proposals.float()) - normalize(states).unsqueeze(1)).pow(2).sum(-1)
+    if kind == "l2":
+        return sq.mean()
+    h, d = bandwidth, proposals.shape[-1]
+    log_kernel = -0.5 * sq / h**2 - d * math.log(h) - 0.5 * d * math.log(2 * math.pi)
+    return -(th.logsumexp(log_kernel, dim=1) - math.log(proposals.shape[1])).mean()
+
+
 def _filter_loss_values(
     z_model: nn.Module,
     proposer: nn.Module | None,
@@ -114,12 +140,8 @@ def _filter_loss_values(
         candidates.append(condition(uniform, observations))
     with th.autocast(**autocast):
         logits = z_model.logits(features, th.cat(candidates, dim=1)).float()
-    z_loss = -(F.logsigmoid(logits[:, 0]) + F.logsigmoid(-logits[:, 1 : 1 + n_k]).mean(-1))
-    if proposals is not None:
-        z_loss = z_loss - F.logsigmoid(-logits[:, 1 + n_k : 1 + 2 * n_k]).mean(-1)
-    if uniform is not None:
-        z_loss = z_loss - F.logsigmoid(-logits[:, -uniform.shape[1] :]).mean(-1)
-    z_loss = z_loss.mean()
+    n_proposals = 0 if proposals is None else proposals.shape[1]
+    z_loss = _discriminator_loss(logits, n_k, n_proposals, 0 if uniform is None else uniform.shape[1])
     if proposals is None:
         return z_loss, None
     if proposer_loss == "adversarial":  # non-saturating generator loss, scored by a frozen Z
@@ -127,12 +149,7 @@ def _filter_loss_values(
             scored = z_model.normalizer.features(proposals)
             fooled = frozen_call(z_model.head, features.detach(), scored).squeeze(-1).float()
         return z_loss, -F.logsigmoid(fooled).mean()
-    sq = (normalize(proposals.float()) - normalize(states).unsqueeze(1)).pow(2).sum(-1)
-    if proposer_loss == "l2":
-        return z_loss, sq.mean()
-    h, d = density_bandwidth, proposals.shape[-1]  # density: −log of the true state's likelihood under the mixture
-    log_kernel = -0.5 * sq / h**2 - d * math.log(h) - 0.5 * d * math.log(2 * math.pi)
-    return z_loss, -(th.logsumexp(log_kernel, dim=1) - math.log(n_k)).mean()
+    return z_loss, _regression_proposer_loss(proposals, states, normalize, proposer_loss, density_bandwidth)
 
 
 def _rl_loss_values(
@@ -410,7 +427,7 @@ class DualSMC(OffPolicyAlgorithm):
         grad · sign(out) inside the graphs (:class:`sb3_dualsmc.common.networks.ReLU`: inductor's CPU code stores
         ReLU's boolean mask ~20× slower than eager). The same losses and gradients up to float rounding, from the
         same draws (they stay outside the graphs, in eager's order). One env at the paper's floor sizes, one thread,
-        4 + 4 negatives, the filter's losses alone: 32.6 → 27.9 ms per update (docs/results.md, "Session 34"). The
+        4 + 4 negatives: 27.0 → 22.3 ms per update (16 + 16: 53.1 → 45.8; docs/results.md, "Session 34"). The
         first update of each batch shape compiles (seconds to a minute; later processes reuse inductor's cache), also
         in ``update_process``'s learner at each ``learn``. Needs a C++ compiler on CPU. The filter's losses need flat
         (vector) observations (Dict observations raise an error); the LSTM filter's loss stays eager
@@ -1284,13 +1301,7 @@ class DualSMC(OffPolicyAlgorithm):
         def observation_loss() -> th.Tensor:
             with th.autocast(**autocast):
                 logits = z_model.logits(features, th.cat(candidates, dim=1)).float()
-            real, fake_filter = logits[:, 0], logits[:, 1 : 1 + n_k]
-            z_loss = -(F.logsigmoid(real) + F.logsigmoid(-fake_filter).mean(-1))
-            if proposals is not None:
-                z_loss = z_loss - F.logsigmoid(-logits[:, 1 + n_k : 1 + 2 * n_k]).mean(-1)
-            if n_u > 0:
-                z_loss = z_loss - F.logsigmoid(-logits[:, -n_u:]).mean(-1)
-            z_loss = z_loss.mean()
+            z_loss = _discriminator_loss(logits, n_k, 0 if proposals is None else n_k, n_u)
             logs.setdefault("observation_loss", []).append(float(z_loss.detach()))
             return z_loss
 
@@ -1299,18 +1310,13 @@ class DualSMC(OffPolicyAlgorithm):
             return terms
 
         def proposer_loss() -> th.Tensor:
-            normalize = self.policy.normalizer
             if self.proposer_loss == "adversarial":  # non-saturating generator loss, scored by Z
                 with th.autocast(**autocast):
                     fooled = z_model.logits(features.detach(), proposals).float()
                 loss = -F.logsigmoid(fooled).mean()
-            elif self.proposer_loss == "l2":  # regressive PF: the proposals regress to the true state
-                loss = (normalize(proposals.float()) - normalize(data.states).unsqueeze(1)).pow(2).sum(-1).mean()
-            else:  # density: −log of the true state's likelihood under the proposals' Gaussian mixture (DPF)
-                sq = (normalize(proposals.float()) - normalize(data.states).unsqueeze(1)).pow(2).sum(-1)
-                h, d = self.density_bandwidth, proposals.shape[-1]
-                log_kernel = -0.5 * sq / h**2 - d * math.log(h) - 0.5 * d * math.log(2 * math.pi)
-                loss = -(th.logsumexp(log_kernel, dim=1) - math.log(n_k)).mean()
+            else:  # regressive PF ("l2") or DPF ("density")
+                normalize, bandwidth = self.policy.normalizer, self.density_bandwidth
+                loss = _regression_proposer_loss(proposals, data.states, normalize, self.proposer_loss, bandwidth)
             logs.setdefault("proposer_loss", []).append(float(loss.detach()))
             return loss
 
