@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
 
 #: Exit status of a training script whose run folder another process is training (EX_TEMPFAIL).
 RUN_LOCKED_EXIT = 75
@@ -60,6 +61,61 @@ def timed(fn: Any, repeats: int, warmup: int = 2) -> float:
         fn()
         times.append(time.perf_counter() - start)
     return 1e3 * statistics.median(times)
+
+
+#: The logger key under which ``update_process``'s actor records its mean wait for the learner per update (ms).
+WAIT_KEY = "time/learner_wait_ms"
+
+
+def wait_total(logger: Any) -> tuple[float, int]:
+    """The summed actor waits (ms) and their count that ``logger`` holds (``record_mean`` keeps the mean and count)."""
+    count = logger.name_to_count.get(WAIT_KEY, 0)
+    return logger.name_to_value.get(WAIT_KEY, 0.0) * count, count
+
+
+class StepClock(BaseCallback):
+    """Records when the ``skip``-th env step of a ``learn`` call ends (``learn`` counts one step per vector step) as
+    ``at``, with the actor's waits for the learner logged until then as ``waits``; and, given ``until``, when the
+    ``until``-th ends as ``end``, with the waits logged until then as ``end_waits`` (so that what ``learn`` does after
+    its last step, e.g. stopping ``update_process``'s learner, is left out). ``clock``: seconds (a test's fake)."""
+
+    def __init__(self, skip: int, until: int | None = None, clock: Callable[[], float] = time.perf_counter) -> None:
+        super().__init__()
+        self.skip, self.until, self.clock = skip, until, clock
+        self.at: float | None = None
+        self.end: float | None = None
+        self.waits, self.end_waits = (0.0, 0), (0.0, 0)
+
+    def _on_step(self) -> bool:
+        if self.n_calls == self.skip:
+            self.at = self.clock()
+            self.waits = wait_total(self.model.logger)
+        if self.n_calls == self.until:
+            self.end = self.clock()
+            self.end_waits = wait_total(self.model.logger)
+        return True
+
+
+def timed_learn(
+    model: Any, warmup_steps: int, steps: int, clock: Callable[[], float] = time.perf_counter
+) -> tuple[float, float | None]:
+    """
+    Env steps per second of one ``learn`` call of ``warmup_steps + steps`` env steps, timed from the end of its
+    ``warmup_steps``-th to the end of its last (so that what a call pays once is left out: a compiled planner's
+    compile, ``update_process``'s learner start and its compiles, and the learner's stop after the last step), and
+    with ``update_process`` the actor's mean wait for the learner per update over the timed steps (ms; None without
+    it). ``clock``: seconds (a test's fake).
+    """
+    n_envs = model.n_envs
+    skip, timed_steps = warmup_steps // n_envs, max(1, steps // n_envs)  # vector steps
+    stopwatch = StepClock(skip, until=skip + timed_steps, clock=clock)
+    start = clock()
+    model.learn((skip + timed_steps) * n_envs, reset_num_timesteps=False, callback=stopwatch, log_interval=10**9)
+    begin = stopwatch.at if skip else start
+    assert stopwatch.end is not None and begin is not None
+    (total, count), (skipped, skipped_count) = stopwatch.end_waits, stopwatch.waits
+    wait = (total - skipped) / (count - skipped_count) if count > skipped_count else None
+    return timed_steps * n_envs / (stopwatch.end - begin), wait
 
 
 def cpu_model() -> str:

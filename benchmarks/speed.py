@@ -14,20 +14,24 @@ paper's; acting is then also reported per environment step. Results are printed 
 under ``--label`` (the first working version's figures are kept there under "baseline"). ``learn`` is timed after
 ``--learn-warmup`` untimed steps (since session 15; before, from its first step), so that one-time costs such as
 ``compile_planner``'s compilation, which recompiles once when ``learn`` changes the intra-op thread count, are not
-counted in the steady rate.
+counted in the steady rate; since session 35 the warm-up steps are the first steps of the same ``learn`` call, timed
+from the end of the last of them, because each ``learn`` with ``update_process`` starts (and compiles) a new
+learner. With ``update_process`` the gradient update is timed in this process (the learner's own work, one update
+back to back, at the learner's intra-op threads: half of ``--threads``), and ``learner_wait_ms`` is the actor's mean
+wait for the learner per update over the timed ``learn`` steps (near 0: acting bounds the split; near the update's
+own time: the learner does).
 """
 
 import argparse
 import json
 import os
 import resource
-import time
 from pathlib import Path
 
 import torch as th
 
 # benchmarks/_results.py (the script's folder is on sys.path)
-from _results import paper_sizes_model, run_stamp, timed, write_labelled
+from _results import paper_sizes_model, run_stamp, timed, timed_learn, write_labelled
 
 
 def rss_mb() -> float:
@@ -76,16 +80,22 @@ def main() -> None:
         "acting_ms": timed(act, 200),
         "deterministic_acting_ms": timed(act_deterministic, 200),
         "planner_ms": timed(lambda: model._plan(summary, False), 200),
-        "update_ms": timed(lambda: model.train(1, 64), 50),
     }
+    if model.update_process:  # the learner's own update, in this process, on the learner's share of the threads
+        threads = th.get_num_threads()
+        model.update_process = False
+        th.set_num_threads(max(1, threads // 2))
+        results["update_ms"] = timed(lambda: model.train(1, 64), 50)
+        model.update_process = True
+        th.set_num_threads(threads)
+    else:
+        results["update_ms"] = timed(lambda: model.train(1, 64), 50)
     results["acting_ms_per_env_step"] = results["acting_ms"] / args.n_envs
     results["deterministic_acting_ms_per_env_step"] = results["deterministic_acting_ms"] / args.n_envs
     model.learning_starts = 0
-    if args.learn_warmup:
-        model.learn(args.learn_warmup, reset_num_timesteps=False)
-    start = time.perf_counter()
-    model.learn(args.learn_steps, reset_num_timesteps=False)
-    results["learn_steps_per_s"] = args.learn_steps / (time.perf_counter() - start)
+    results["learn_steps_per_s"], wait = timed_learn(model, args.learn_warmup, args.learn_steps)
+    if wait is not None:
+        results["learner_wait_ms"] = wait
     results["learn_warmup_steps"] = args.learn_warmup
     if args.long_steps:
         trace = []

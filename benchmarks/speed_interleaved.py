@@ -21,35 +21,12 @@ import argparse
 import json
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch as th
-from _results import alternate_settings, paper_sizes_model, run_stamp, write_labelled  # benchmarks/_results.py
-from stable_baselines3.common.callbacks import BaseCallback
 
-WAIT_KEY = "time/learner_wait_ms"
-
-
-def wait_total(logger: Any) -> tuple[float, int]:
-    """The summed actor waits (ms) and their count that ``logger`` holds (``record_mean`` keeps the mean and count)."""
-    count = logger.name_to_count.get(WAIT_KEY, 0)
-    return logger.name_to_value.get(WAIT_KEY, 0.0) * count, count
-
-
-class StepClock(BaseCallback):
-    """Records when the ``skip``-th env step of a ``learn`` call ends (``learn`` counts one step per vector step), and
-    the actor's waits for the learner logged until then."""
-
-    def __init__(self, skip: int) -> None:
-        super().__init__()
-        self.skip, self.at, self.waits = skip, None, (0.0, 0)
-
-    def _on_step(self) -> bool:
-        if self.n_calls == self.skip:
-            self.at = time.perf_counter()
-            self.waits = wait_total(self.model.logger)
-        return True
+# benchmarks/_results.py
+from _results import StepClock, alternate_settings, paper_sizes_model, run_stamp, wait_total, write_labelled
 
 
 def main() -> None:
