@@ -227,6 +227,23 @@ def test_learn_ends_the_learner_process_and_the_model_saves_loads_and_learns_on(
     assert loaded._n_updates == 30 and adam_steps(loaded) == {30}
 
 
+def test_train_outside_learn_updates_in_this_process_as_without_the_option(one_thread) -> None:
+    """Updates on a filled buffer outside ``learn`` (e.g. on a loaded replay buffer) have no acting to overlap: they run
+    in this process, start no learner, and return with every update applied, the updates of ``update_process=False``."""
+    models = []
+    for split in (True, False):
+        model = tiny_model(learning_starts=30, update_process=split)
+        model.learn(30)  # fills the buffer, no update yet
+        th.manual_seed(7)
+        model.train(5, 16)
+        models.append(model)
+    split_model, plain = models
+    assert split_model._learner is None and split_model._n_updates == 5
+    assert adam_steps(split_model) == {5}
+    for a, b in zip(split_model.policy.parameters(), plain.policy.parameters(), strict=True):
+        assert th.equal(a, b)
+
+
 def test_a_model_saved_during_learn_holds_the_latest_update_and_the_run_goes_on_as_without_the_save(tmp_path) -> None:
     class SaveOnce(Record):
         def _on_step(self) -> bool:

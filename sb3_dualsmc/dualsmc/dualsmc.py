@@ -388,8 +388,9 @@ class DualSMC(OffPolicyAlgorithm):
         While ``learn`` runs, acting and the learner get half of ``torch.get_num_threads()`` each (at least one).
         The learner starts at the first update of each ``learn`` call (the model and the whole replay buffer are
         pickled to a spawned interpreter: seconds, and the buffer's memory twice) and ends with it, handing back its
-        optimizer states; ``save`` during ``learn`` (a callback) first waits for the pending update. CPU only, without
-        ``VecNormalize``, not with ``async_update``; hyperparameters and parameters cannot be changed while it runs.
+        optimizer states (``train`` called outside ``learn`` updates in this process, with nothing to overlap);
+        ``save`` during ``learn`` (a callback) first waits for the pending update. CPU only, without ``VecNormalize``,
+        not with ``async_update``; hyperparameters and parameters cannot be changed while it runs.
     :param tune_allocator: at the start of ``learn``, make glibc's malloc keep freed memory for reuse
         (:func:`sb3_dualsmc.common.allocator.retain_freed_memory`), so that the update's few-MB tensors stop
         page-faulting at every update (about 3,000 faults per update at the paper's floor sizes; with one env,
@@ -1472,9 +1473,10 @@ class DualSMC(OffPolicyAlgorithm):
             learner.close()
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
-        if self.update_process:
+        if self.update_process and self._thread_budget is not None:  # inside learn(): the learner process updates
             self._train_in_learner(gradient_steps, batch_size)
             return
+        # (outside learn(), e.g. updates on a loaded replay buffer, there is no acting to overlap: they run here)
         self._finish_update()  # the update that async_update left running during the last env step
         policy = self.policy
         policy.set_training_mode(True)
