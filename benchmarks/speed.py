@@ -5,21 +5,22 @@ Speed of DualSMC at the paper's floor-positioning sizes (K = 100, N = 30, M = 3,
         [--threads 0] [--kwargs JSON] [--out benchmarks/results/speed.json]
 
 Measures one acting step (``predict``: filter update + planner + resampling + transition), the same step with
-``deterministic=True`` (each env's noise from its own generator, since session 26), the planner alone, one
-gradient update of all networks, env steps per second of ``learn`` (one update per step), and the peak resident
-memory. ``--long-steps N`` also runs ``learn`` for N steps and records the resident memory every N/10 steps (it should
-stay flat). ``--n-envs E`` acts for E environments in one batched ``predict`` (the planner's (E, N, M) batch) and
-learns with one gradient update per environment step (``gradient_steps=-1``), so the update-to-data ratio is the
-paper's; acting is then also reported per environment step. Results are printed and merged into the JSON file
-under ``--label`` (the first working version's figures are kept there under "baseline"). ``learn`` is timed after
-``--learn-warmup`` untimed steps (since session 15; before, from its first step), so that one-time costs such as
-``compile_planner``'s compilation, which recompiles once when ``learn`` changes the intra-op thread count, are not
-counted in the steady rate; since session 35 the warm-up steps are the first steps of the same ``learn`` call, timed
-from the end of the last of them, because each ``learn`` with ``update_process`` starts (and compiles) a new
-learner. With ``update_process`` the gradient update is timed in this process (the learner's own work, one update
-back to back, at the learner's intra-op threads: half of ``--threads``), and ``learner_wait_ms`` is the actor's mean
-wait for the learner per update over the timed ``learn`` steps (near 0: acting bounds the split; near the update's
-own time: the learner does).
+``deterministic=True`` (each env's noise from its own generator, since session 26), the planner alone, one gradient
+update of all networks, env steps per second of ``learn`` (one update per step), and the peak resident memory.
+``--long-steps N`` also runs ``learn`` for N steps and records the resident memory every N/10 steps (it should stay
+flat): since session 35 in one ``learn`` call (before, ten), and with ``update_process`` the learner process's too
+(``learner_rss_mb_trace``), which then runs throughout. ``--n-envs E`` acts for E environments in one batched
+``predict`` (the planner's (E, N, M) batch) and learns with one gradient update per environment step
+(``gradient_steps=-1``), so the update-to-data ratio is the paper's; acting is then also reported per environment
+step. Results are printed and merged into the JSON file under ``--label`` (the first working version's figures are
+kept there under "baseline"). ``learn`` is timed after ``--learn-warmup`` untimed steps (since session 15; before,
+from its first step), so that one-time costs such as ``compile_planner``'s compilation, which recompiles once when
+``learn`` changes the intra-op thread count, are not counted in the steady rate; since session 35 the warm-up steps
+are the first steps of the same ``learn`` call, timed from the end of the last of them, because each ``learn`` with
+``update_process`` starts (and compiles) a new learner. With ``update_process`` the gradient update is timed in this
+process (the learner's own work, one update back to back, at the learner's intra-op threads: half of ``--threads``),
+and ``learner_wait_ms`` is the actor's mean wait for the learner per update over the timed ``learn`` steps (near 0:
+acting bounds the split; near the update's own time: the learner does).
 """
 
 import argparse
@@ -32,11 +33,33 @@ import torch as th
 
 # benchmarks/_results.py (the script's folder is on sys.path)
 from _results import paper_sizes_model, run_stamp, timed, timed_learn, write_labelled
+from stable_baselines3.common.callbacks import BaseCallback
 
 
-def rss_mb() -> float:
-    with open("/proc/self/statm") as f:
+def rss_mb(pid: int | str = "self") -> float:
+    """Resident memory of a process (this one by default), MB."""
+    with open(f"/proc/{pid}/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+class MemoryTrace(BaseCallback):
+    """Every ``every`` env steps of one ``learn`` call: this process's resident memory (MB), and with
+    ``update_process`` the learner process's."""
+
+    def __init__(self, every: int) -> None:
+        super().__init__()
+        self.every = every
+        self.actor: list[float] = []
+        self.learner: list[float] = []
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.every == 0:
+            self.actor.append(round(rss_mb(), 1))
+            learner = getattr(self.model, "_learner", None)
+            process = getattr(learner, "process", None)  # (None before the first update, or with an inline learner)
+            if process is not None and process.poll() is None:
+                self.learner.append(round(rss_mb(process.pid), 1))
+        return True
 
 
 def peak_rss_mb() -> float:
@@ -97,13 +120,12 @@ def main() -> None:
     if wait is not None:
         results["learner_wait_ms"] = wait
     results["learn_warmup_steps"] = args.learn_warmup
-    if args.long_steps:
-        trace = []
-        chunk = max(args.long_steps // 10, 1)
-        for _ in range(10):
-            model.learn(chunk, reset_num_timesteps=False)
-            trace.append(round(rss_mb(), 1))
-        results["rss_mb_trace"] = trace
+    if args.long_steps:  # one learn call, as a user's run (with update_process: one learner throughout)
+        trace = MemoryTrace(max(args.long_steps // model.n_envs // 10, 1))
+        model.learn(args.long_steps, reset_num_timesteps=False, callback=trace)
+        results["rss_mb_trace"] = trace.actor
+        if trace.learner:
+            results["learner_rss_mb_trace"] = trace.learner
     results["peak_rss_mb"] = peak_rss_mb()
     results.update(run_stamp(args.seed))
     results["kwargs"] = json.loads(args.kwargs)
