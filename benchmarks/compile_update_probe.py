@@ -35,7 +35,7 @@ import torch.nn.functional as F
 from _results import paper_sizes_model, run_stamp, timed, write_labelled
 from torch import nn
 
-from sb3_dualsmc.common.networks import ReLU, frozen_call
+from sb3_dualsmc.common.networks import ReLU, allow_rnn, frozen_call
 from sb3_dualsmc.dualsmc.dualsmc import LossTerm
 
 
@@ -109,7 +109,7 @@ def main() -> None:
 
     def run(fn: Any, relu: Any) -> None:
         ReLU.forward = relu
-        with th._dynamo.config.patch(allow_rnn=True):
+        with allow_rnn():
             sum(fn(*inputs)).backward()
 
     start = time.perf_counter()
@@ -128,7 +128,7 @@ def main() -> None:
         batch_inputs = (data.observations, data.hidden_h, data.hidden_c, data.states, *draws(data))
 
         def loss() -> th.Tensor:
-            with th._dynamo.config.patch(allow_rnn=True):
+            with allow_rnn():
                 return sum(signed(*batch_inputs))
 
         return [LossTerm(loss)]

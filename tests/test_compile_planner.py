@@ -1,5 +1,7 @@
 """``compile_planner``: the planner runs through ``torch.compile`` and plans what the eager planner plans."""
 
+import contextvars
+
 import numpy as np
 import pytest
 import torch as th
@@ -237,6 +239,19 @@ def test_the_compiled_filter_update_learns_the_eager_run() -> None:
     np.testing.assert_allclose(compiled.replay_buffer.actions[:n], eager.replay_buffer.actions[:n], atol=1e-5)
     np.testing.assert_allclose(compiled.replay_buffer.particles[:n], eager.replay_buffer.particles[:n], atol=1e-5)
     np.testing.assert_allclose(parameters(compiled), parameters(eager), atol=1e-5)
+
+
+def test_compiled_filter_updates_leave_the_threads_context_as_it_was() -> None:
+    """Memory stays flat over a long run: every compiled weight update enters the same ``allow_rnn`` patch (one env
+    step each), where a new one per call would set a new ContextVar in the thread's context each time."""
+    model = tiny_model(mixed_precision=False, compile_filter=True)
+    env = model.get_env()
+    obs = env.reset()
+    _, state = model.predict(obs)
+    before = len(contextvars.copy_context())
+    for _ in range(5):
+        _, state = model.predict(obs, state=state)
+    assert len(contextvars.copy_context()) == before
 
 
 def test_compile_filter_is_validated_settable_and_saved(tmp_path) -> None:

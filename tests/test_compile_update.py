@@ -1,5 +1,7 @@
 """``compile_update``: the gradient update's losses through ``torch.compile`` give eager's gradients from eager's draws."""
 
+import contextvars
+
 import numpy as np
 import pytest
 import torch as th
@@ -101,6 +103,16 @@ def test_the_learner_compiles_the_filter_losses_when_the_model_does() -> None:
     model.learn(25, callback=lambda *_: record.append(model._learner) or True)
     core = next(learner for learner in record if learner is not None).core
     assert core.model.compile_update is True and core.model._compiled_filter_losses is not None
+
+
+def test_compiled_updates_leave_the_threads_context_as_it_was() -> None:
+    """Memory stays flat over a long run: every compiled update enters the same ``allow_rnn`` patch, where a new one per
+    call would set a new ContextVar in the thread's context each time (about 300 bytes an update, for good)."""
+    model = tiny_model(discriminator_negatives=N_NEGATIVES, learning_starts=20, compile_update=True)
+    model.learn(22)
+    before = len(contextvars.copy_context())
+    model.train(5, 16)
+    assert len(contextvars.copy_context()) == before
 
 
 def test_compile_update_is_validated() -> None:

@@ -17,6 +17,7 @@ All state inputs go through :class:`StateNormalizer`, which maps a bounded state
 import copy
 import itertools
 import math
+from functools import cache
 from typing import Any
 
 import numpy as np
@@ -28,6 +29,17 @@ from sb3_dualsmc.common import generators as gen
 
 LOG_STD_MIN = -20.0
 LOG_STD_MAX = 2.0
+
+
+@cache
+def allow_rnn() -> Any:
+    """
+    The ``torch._dynamo.config.patch(allow_rnn=True)`` under which a compiled function that runs Z's LSTM step is
+    called (the step reads an ``nn.LSTM``'s parameters, not its forward, which dynamo traces only with ``allow_rnn``).
+    One patch serves every call: each new patch object sets a ContextVar of its own in the calling thread's context,
+    which keeps it for good, about 300 bytes per call, a slow leak at one call per gradient update or env step.
+    """
+    return th._dynamo.config.patch(allow_rnn=True)
 
 
 class _SignBackwardReLU(th.autograd.Function):

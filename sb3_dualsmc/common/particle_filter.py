@@ -22,7 +22,7 @@ from gymnasium import spaces
 
 from sb3_dualsmc.common import generators as gen
 from sb3_dualsmc.common import resampling as rs
-from sb3_dualsmc.common.networks import LSTMStateEstimator, ObservationModel, Proposer, observation_rows
+from sb3_dualsmc.common.networks import LSTMStateEstimator, ObservationModel, Proposer, allow_rnn, observation_rows
 
 Hidden = tuple[th.Tensor, th.Tensor]
 
@@ -279,7 +279,8 @@ class ParticleFilter:
         if self._compiled_update is None:
             return self._update(belief, obs)
         # Z's LSTM step reads an nn.LSTM's parameters (not its forward), which dynamo traces only with allow_rnn
-        with th._dynamo.config.patch(allow_rnn=True):
+        # (one patch for every call: a new one per call would leak a ContextVar each)
+        with allow_rnn():
             return self._compiled_update(belief, obs)
 
     def _update(self, belief: Belief, obs: th.Tensor) -> tuple[Belief, BeliefSummary]:

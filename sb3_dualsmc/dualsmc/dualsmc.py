@@ -25,6 +25,7 @@ from sb3_dualsmc.common.allocator import retain_freed_memory
 from sb3_dualsmc.common.buffers import BeliefDictReplayBuffer, BeliefReplayBuffer
 from sb3_dualsmc.common.networks import (
     Observation,
+    allow_rnn,
     frozen_call,
     observation_batch_size,
     reduced_precision_copy,
@@ -1353,7 +1354,8 @@ class DualSMC(OffPolicyAlgorithm):
             compiled = self._compiled_filter_losses
             assert compiled is not None
             # Z's LSTM step reads an nn.LSTM's parameters (not its forward), which dynamo traces only with allow_rnn
-            with th._dynamo.config.patch(allow_rnn=True):
+            # (one patch for every call: a new one per call would leak a ContextVar each)
+            with allow_rnn():
                 z_loss, p_loss = compiled(z_model, proposer, self.particle_filter.condition, *inputs, *config)
             logs.setdefault("observation_loss", []).append(float(z_loss.detach()))
             if p_loss is None:
