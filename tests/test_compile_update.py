@@ -107,7 +107,7 @@ def test_the_learner_compiles_the_filter_losses_when_the_model_does() -> None:
 
 def test_compiled_updates_leave_the_threads_context_as_it_was() -> None:
     """Memory stays flat over a long run: every compiled update enters the same ``allow_rnn`` patch, where a new one per
-    call would set a new ContextVar in the thread's context each time (about 300 bytes an update, for good)."""
+    call would set a new ContextVar in the thread's context each time (about 200 bytes an update, for good)."""
     model = tiny_model(discriminator_negatives=N_NEGATIVES, learning_starts=20, compile_update=True)
     model.learn(22)
     before = len(contextvars.copy_context())

@@ -37,7 +37,7 @@ def allow_rnn() -> Any:
     The ``torch._dynamo.config.patch(allow_rnn=True)`` under which a compiled function that runs Z's LSTM step is
     called (the step reads an ``nn.LSTM``'s parameters, not its forward, which dynamo traces only with ``allow_rnn``).
     One patch serves every call: each new patch object sets a ContextVar of its own in the calling thread's context,
-    which keeps it for good, about 300 bytes per call, a slow leak at one call per gradient update or env step.
+    which keeps it for good: about 200 bytes per call, a slow leak at one call per gradient update or env step.
     """
     return th._dynamo.config.patch(allow_rnn=True)
 
