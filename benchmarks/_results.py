@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
 #: Exit status of a training script whose run folder another process is training (EX_TEMPFAIL).
 RUN_LOCKED_EXIT = 75
@@ -73,6 +73,12 @@ def wait_total(logger: Any) -> tuple[float, int]:
     return logger.name_to_value.get(WAIT_KEY, 0.0) * count, count
 
 
+def mean_wait_ms(since: tuple[float, int], until: tuple[float, int]) -> float | None:
+    """The actor's mean wait per update (ms) between two :func:`wait_total` readings (None: no update between)."""
+    (skipped, skipped_count), (total, count) = since, until
+    return (total - skipped) / (count - skipped_count) if count > skipped_count else None
+
+
 class StepClock(BaseCallback):
     """Records when the ``skip``-th env step of a ``learn`` call ends (``learn`` counts one step per vector step) as
     ``at``, with the actor's waits for the learner logged until then as ``waits``; and, given ``until``, when the
@@ -97,25 +103,29 @@ class StepClock(BaseCallback):
 
 
 def timed_learn(
-    model: Any, warmup_steps: int, steps: int, clock: Callable[[], float] = time.perf_counter
+    model: Any,
+    warmup_steps: int,
+    steps: int,
+    clock: Callable[[], float] = time.perf_counter,
+    callback: BaseCallback | None = None,
 ) -> tuple[float, float | None]:
     """
     Env steps per second of one ``learn`` call of ``warmup_steps + steps`` env steps, timed from the end of its
     ``warmup_steps``-th to the end of its last (so that what a call pays once is left out: a compiled planner's
     compile, ``update_process``'s learner start and its compiles, and the learner's stop after the last step), and
     with ``update_process`` the actor's mean wait for the learner per update over the timed steps (ms; None without
-    it). ``clock``: seconds (a test's fake).
+    it). ``clock``: seconds (a test's fake); ``callback``: another callback of the call, run before the clock's at
+    each step.
     """
     n_envs = model.n_envs
     skip, timed_steps = warmup_steps // n_envs, max(1, steps // n_envs)  # vector steps
     stopwatch = StepClock(skip, until=skip + timed_steps, clock=clock)
     start = clock()
-    model.learn((skip + timed_steps) * n_envs, reset_num_timesteps=False, callback=stopwatch, log_interval=10**9)
+    callbacks = stopwatch if callback is None else CallbackList([callback, stopwatch])
+    model.learn((skip + timed_steps) * n_envs, reset_num_timesteps=False, callback=callbacks, log_interval=10**9)
     begin = stopwatch.at if skip else start
     assert stopwatch.end is not None and begin is not None
-    (total, count), (skipped, skipped_count) = stopwatch.end_waits, stopwatch.waits
-    wait = (total - skipped) / (count - skipped_count) if count > skipped_count else None
-    return timed_steps * n_envs / (stopwatch.end - begin), wait
+    return timed_steps * n_envs / (stopwatch.end - begin), mean_wait_ms(stopwatch.waits, stopwatch.end_waits)
 
 
 def cpu_model() -> str:

@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _results import machine, write_labelled  # benchmarks/_results.py (on sys.path)
+from _results import machine, timed, write_labelled  # benchmarks/_results.py (on sys.path)
 
 #: (rows, inner, columns) of float32 products in DualSMC's update and plan at the paper's sizes (8 + 8 negatives):
 #: Z's and P's 256-wide hidden layers, forward and backward, the plan's 90 rows, and the narrow products of the 2-D
@@ -55,14 +55,7 @@ def child(threads: int) -> None:
     times = {}
     for rows, inner, cols in SHAPES:
         a, b = th.randn(rows, inner), th.randn(inner, cols)
-        for _ in range(20):
-            a @ b
-        samples = []
-        for _ in range(300):
-            start = time.perf_counter()
-            a @ b
-            samples.append(time.perf_counter() - start)
-        times[f"{rows}x{inner}x{cols}"] = round(float(np.median(samples)) * 1e6, 1)
+        times[f"{rows}x{inner}x{cols}"] = round(timed(lambda a=a, b=b: a @ b, 300, warmup=20) * 1e3, 1)  # ms → µs
     print(json.dumps(times))
 
 

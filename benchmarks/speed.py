@@ -104,15 +104,12 @@ def main() -> None:
         "deterministic_acting_ms": timed(act_deterministic, 200),
         "planner_ms": timed(lambda: model._plan(summary, False), 200),
     }
-    if model.update_process:  # the learner's own update, in this process, on the learner's share of the threads
-        threads = th.get_num_threads()
-        model.update_process = False
+    # (train() outside learn() updates in this process; with update_process, on the learner's share of the threads)
+    threads = th.get_num_threads()
+    if model.update_process:
         th.set_num_threads(max(1, threads // 2))
-        results["update_ms"] = timed(lambda: model.train(1, 64), 50)
-        model.update_process = True
-        th.set_num_threads(threads)
-    else:
-        results["update_ms"] = timed(lambda: model.train(1, 64), 50)
+    results["update_ms"] = timed(lambda: model.train(1, 64), 50)
+    th.set_num_threads(threads)
     results["acting_ms_per_env_step"] = results["acting_ms"] / args.n_envs
     results["deterministic_acting_ms_per_env_step"] = results["deterministic_acting_ms"] / args.n_envs
     model.learning_starts = 0

@@ -26,7 +26,7 @@ import numpy as np
 import torch as th
 
 # benchmarks/_results.py
-from _results import StepClock, alternate_settings, paper_sizes_model, run_stamp, wait_total, write_labelled
+from _results import StepClock, alternate_settings, mean_wait_ms, paper_sizes_model, run_stamp, wait_total, write_labelled
 
 
 def main() -> None:
@@ -60,11 +60,12 @@ def main() -> None:
         # no log dump inside the chunk: the logger keeps the mean actor wait over all of it
         model.learn(args.chunk_steps, reset_num_timesteps=False, callback=clock, log_interval=10**9)
         end = time.perf_counter()
-        (total, count), (skipped, skipped_count) = wait_total(model.logger), clock.waits
-        if count > skipped_count:
-            waits[json.dumps(value)].append(round((total - skipped) / (count - skipped_count), 2))
-            wait = waits[json.dumps(value)][-1]
-            print(f"{args.attribute}={json.dumps(value)}: the actor waited {wait} ms per update for the learner", flush=True)
+        wait = mean_wait_ms(clock.waits, wait_total(model.logger))
+        if wait is not None:
+            waits[json.dumps(value)].append(round(wait, 2))
+            print(
+                f"{args.attribute}={json.dumps(value)}: the actor waited {wait:.2f} ms per update for the learner", flush=True
+            )
         begin = clock.at if skip else start
         if skip:  # what the skipped steps took beyond their share at the timed rate
             startup[json.dumps(value)].append(round((begin - start) - skip * args.n_envs * (end - begin) / timed_steps, 2))

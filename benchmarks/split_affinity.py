@@ -22,7 +22,8 @@ from typing import Any
 
 import numpy as np
 import torch as th
-from _results import StepClock, paper_sizes_model, run_stamp, write_labelled  # benchmarks/_results.py
+from _results import paper_sizes_model, run_stamp, timed_learn, write_labelled  # benchmarks/_results.py
+from stable_baselines3.common.callbacks import BaseCallback
 
 
 def pin(pid: int, cpus: set[int]) -> None:
@@ -32,18 +33,18 @@ def pin(pid: int, cpus: set[int]) -> None:
             os.sched_setaffinity(int(tid), cpus)
 
 
-class Pin(StepClock):
-    """At the ``skip``-th env step: the actor to CPU 0 and the learner process to CPU 1 (when ``pinned``)."""
+class PinAt(BaseCallback):
+    """At the ``step``-th env step: the actor to CPU 0 and the learner process to CPU 1."""
 
-    def __init__(self, skip: int, until: int, pinned: bool) -> None:
-        super().__init__(skip, until)
-        self.pinned = pinned
+    def __init__(self, step: int) -> None:
+        super().__init__()
+        self.step = step
 
     def _on_step(self) -> bool:
-        if self.pinned and self.n_calls == self.skip:
+        if self.n_calls == self.step:
             pin(os.getpid(), {0})
             pin(self.model._learner.process.pid, {1})
-        return super()._on_step()
+        return True
 
 
 def main() -> None:
@@ -75,13 +76,11 @@ def main() -> None:
     waits: dict[str, list[float]] = {"free": [], "pinned": []}
     for _ in range(args.rounds):
         for name in rates:
-            clock = Pin(args.skip_steps, args.chunk_steps, name == "pinned")
-            model.learn(args.chunk_steps, reset_num_timesteps=False, callback=clock, log_interval=10**9)
+            pinning = PinAt(args.skip_steps) if name == "pinned" else None
+            rate, wait = timed_learn(model, args.skip_steps, args.chunk_steps - args.skip_steps, callback=pinning)
             pin(os.getpid(), every)
-            assert clock.at is not None and clock.end is not None
-            rates[name].append(round((args.chunk_steps - args.skip_steps) / (clock.end - clock.at), 2))
-            (total, count), (skipped, skipped_count) = clock.end_waits, clock.waits
-            waits[name].append(round((total - skipped) / max(1, count - skipped_count), 2))
+            rates[name].append(round(rate, 2))
+            waits[name].append(round(wait or 0.0, 2))
             print(f"{name}: {rates[name][-1]} env steps/s, the actor waited {waits[name][-1]} ms per update", flush=True)
     results = {
         "median_learn_steps_per_s": {k: float(np.median(v)) for k, v in rates.items()},

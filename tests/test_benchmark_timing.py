@@ -22,6 +22,8 @@ class FakeClock:
 
     def __init__(self, model, warmup: int) -> None:
         self.model, self.warmup, self.finished = model, warmup, False
+        self.start = model.num_timesteps
+        self.calls: list = []  # the learn calls made
 
     def __call__(self) -> float:
         n = self.model.num_timesteps - self.start
@@ -31,18 +33,15 @@ class FakeClock:
 
 def clocked(model, warmup: int) -> FakeClock:
     clock = FakeClock(model, warmup)
-    clock.start = model.num_timesteps
     learn = model.learn
-    calls = []
 
     def learn_once(*args, **kwargs):
-        calls.append(args)
+        clock.calls.append(args)
         result = learn(*args, **kwargs)
         clock.finished = True
         return result
 
     model.learn = learn_once
-    clock.calls = calls
     return clock
 
 
