@@ -543,8 +543,9 @@ def test_one_gradient_step_trains_every_network_and_polyak_averages_the_target()
 
 
 def test_the_proposers_loss_trains_the_proposer_only_and_z_s_loss_z_only() -> None:
-    """P's loss is scored by Z (eq. 2) but its gradient reaches P's parameters alone; Z's loss never reaches P."""
-    model = tiny_model(learning_starts=40)
+    """P's loss is scored by Z (eq. 2) but its gradient reaches P's parameters alone; Z's loss never reaches P (one
+    pass of Z's head per loss; the shared pass gives the same gradients: test_shared_proposal_pass.py)."""
+    model = tiny_model(learning_starts=40, shared_proposal_pass=False)
     model.learn(41)
     policy = model.policy
     z_term, p_term = model._filter_losses(model.replay_buffer.sample(16), {})
@@ -876,6 +877,7 @@ def test_uniform_negatives_add_states_drawn_over_the_whole_state_space_to_z_loss
     """Z's loss gains a third term, −mean log(1 − Z(o, u)) over states u uniform on the state space's box."""
     model = tiny_model(discriminator_negatives=4, discriminator_uniform_negatives=64, learning_starts=10)
     model.learn(40)
+    model.shared_proposal_pass = False  # (Z's loss alone, as its own term)
     z_model = model.policy.observation_model
     scored: list[th.Tensor] = []
     original = z_model.logits

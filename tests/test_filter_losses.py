@@ -23,6 +23,16 @@ def model(request) -> DualSMC:
 
 
 def test_zs_loss_trains_only_z_and_ps_loss_only_p(model: DualSMC) -> None:
+    """With a pass of Z's head for each loss (``shared_proposal_pass=False``: two terms; the shared pass is checked
+    against these gradients in test_shared_proposal_pass.py)."""
+    model.shared_proposal_pass = False
+    try:
+        check_each_term_trains_its_own_network(model)
+    finally:
+        model.shared_proposal_pass = True
+
+
+def check_each_term_trains_its_own_network(model: DualSMC) -> None:
     policy = model.policy
     z_ids = {id(p) for p in policy.observation_model.parameters()}  # (with an image encoder that P reads, Z's)
     p_ids = {id(p) for p in policy.proposer.parameters()} - z_ids

@@ -137,6 +137,119 @@ class SplitInputMLP(nn.Module):
         """
         return self.rest(self.first_a(a).unsqueeze(1) + self.first_b(b))
 
+    def two_stream(self, a: th.Tensor, b: th.Tensor, start: int, stop: int) -> tuple[th.Tensor, th.Tensor]:
+        """
+        ``self(a, b)`` read by two losses in one pass: what ``(self(a, b.detach()), frozen_call(self, a.detach(),
+        b[:, start:stop]))`` computes, with one forward and one backward pass through the layers instead of two
+        (:class:`_TwoStreamHead`). So a loss on the first output trains the network (and ``a``) with every pair as
+        data, and a loss on the second reaches only ``b[:, start:stop]``, as if the network were frozen.
+
+        Paper eq. 2: Z's loss scores P's proposals as negatives (trains Z, not P) while P's loss scores the same
+        proposals to fool Z (trains P, not Z); this is the pass both losses share (``shared_proposal_pass``).
+
+        :param a: shared inputs, shape (B, dim_a)
+        :param b: per-pair inputs, shape (B, P, dim_b)
+        :param start: first pair of the second stream
+        :param stop: end (exclusive) of the second stream's pairs
+        :return: the outputs of all pairs, (B, P, 1), and of the pairs ``start:stop``, (B, stop − start, 1)
+        """
+        body = list(self.rest[1])
+        linears = [m for m in body if isinstance(m, nn.Linear)]
+        activations = [self.rest[0], *(m for m in body if not isinstance(m, nn.Linear))]
+        if not all(isinstance(m, nn.ReLU) for m in activations) or linears[-1].out_features != 1:
+            raise ValueError("two_stream needs ReLU hidden layers and one output (a per-pair scalar, e.g. a logit)")
+        if not 0 <= start <= stop <= b.shape[1]:
+            raise ValueError(f"two_stream's pairs {start}:{stop} are not within the {b.shape[1]} pairs of b")
+        weights = [self.first_b.weight]
+        for layer in linears:
+            weights += [layer.weight, layer.bias]
+        return _TwoStreamHead.apply(self.first_a(a), b, start, stop, *weights)
+
+
+def _relu_backward(grad: th.Tensor, out: th.Tensor, compiled: bool) -> th.Tensor:
+    """ReLU's backward from its output: eager's fused kernel, or grad · sign(out) inside a compiled graph (whose
+    partitioner would otherwise save the boolean mask, which inductor's CPU code stores slowly: :class:`ReLU`)."""
+    return grad * th.sign(out) if compiled else th.ops.aten.threshold_backward(grad, out, 0)
+
+
+class _TwoStreamHead(th.autograd.Function):
+    """
+    The forward pass of a :class:`SplitInputMLP` head once, read by two losses with different gradient paths
+    (:meth:`SplitInputMLP.two_stream`): the gradient into the first output trains the weights and ``a``, the gradient
+    into the second (a copy of the output's columns ``start:stop``) reaches only those columns of ``b`` (b gets no
+    other gradient).
+
+    The backward pass runs the chain of input gradients once, for both. Its matrix products are linear in each row's
+    upstream gradient, so a row of the stream's columns carries whichever of its two upstream gradients g₁ (weights)
+    and g₂ (the stream) is larger in magnitude, u. Each layer's weight gradient sees the row scaled by g₁ / u, and
+    ``b``'s gradient by g₂ / u. Both scales are at most 1, so a row whose g₁ is negligible (a logit far below 0, where
+    Z's loss has saturated) keeps g₂ at full precision.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, a_out: th.Tensor, b: th.Tensor, start: int, stop: int, *weights: th.Tensor) -> Any:
+        # weights: first_b's weight, then (weight, bias) of each hidden layer, then the output layer's (weight, bias)
+        first_b, hidden, (out_w, out_b) = weights[0], weights[1:-2], weights[-2:]
+        h = th.relu(a_out.unsqueeze(1) + nn.functional.linear(b, first_b))
+        activations = [h]
+        for i in range(0, len(hidden), 2):
+            h = th.relu(nn.functional.linear(h, hidden[i], hidden[i + 1]))
+            activations.append(h)
+        with th.autocast(h.device.type, enabled=False):  # the output layer computes in float32 (OutputLinear)
+            out = nn.functional.linear(h.float(), out_w, out_b)
+        ctx.save_for_backward(b, *activations, *weights)
+        ctx.n_activations, ctx.start, ctx.stop = len(activations), start, stop
+        ctx.dtypes = (a_out.dtype, b.dtype)
+        ctx.compiled = th.compiler.is_compiling()  # (the backward is traced with the forward's graph)
+        return out, out[:, start:stop].clone()
+
+    @staticmethod
+    def backward(ctx: Any, grad_all: th.Tensor | None, grad_stream: th.Tensor | None) -> Any:
+        saved = ctx.saved_tensors
+        b, activations, weights = saved[0], saved[1 : 1 + ctx.n_activations], saved[1 + ctx.n_activations :]
+        first_b, hidden, (out_w, _) = weights[0], weights[1:-2], weights[-2:]
+        start, stop = ctx.start, ctx.stop
+        h_last = activations[-1]
+        if grad_all is None:
+            grad_all = th.zeros(*h_last.shape[:2], out_w.shape[0], dtype=th.float32, device=h_last.device)
+        if grad_stream is None:
+            grad_stream = th.zeros_like(grad_all[:, start:stop])
+        g1 = grad_all[:, start:stop]
+        use_stream = grad_stream.abs() > g1.abs()
+        u_mid = th.where(use_stream, grad_stream, g1)
+        nonzero = u_mid != 0
+        safe = th.where(nonzero, u_mid, th.ones_like(u_mid))
+        s_mid = th.where(nonzero, g1 / safe, th.zeros_like(u_mid))  # the weights' share of the carried gradient
+        t_mid = th.where(nonzero, grad_stream / safe, th.zeros_like(u_mid))  # b's share
+        # per row (B, P, 1): the carried upstream u and the weights' scale s (1 outside the stream); b's scale t_mid
+        u = th.cat([grad_all[:, :start], u_mid, grad_all[:, stop:]], dim=1)
+        s = th.cat([th.ones_like(grad_all[:, :start]), s_mid, th.ones_like(grad_all[:, stop:])], dim=1)
+        dtype = h_last.dtype  # the hidden layers' compute dtype (bfloat16 under autocast)
+        flat = h_last.shape[0] * h_last.shape[1]
+        # output layer (float32): its weights see g₁ (= s·u) on every row
+        grad_out = [grad_all.reshape(flat, 1).t().mm(h_last.reshape(flat, -1).float()), grad_all.sum((0, 1))]
+        # the carried gradient at the last hidden pre-activation: u times the output weights (an outer product), masked
+        delta = _relu_backward((u * out_w[0]).to(dtype), h_last, ctx.compiled)
+        s_rows, grad_hidden = s.to(dtype), []
+        for i in range(len(hidden) - 2, -1, -2):
+            weight, below = hidden[i], activations[i // 2]
+            weighted = (delta * s_rows).reshape(flat, -1)
+            grad_weight = weighted.t().mm(below.reshape(flat, -1)).to(weight.dtype)
+            grad_hidden = [grad_weight, weighted.sum(0).to(weight.dtype), *grad_hidden]
+            delta = _relu_backward(delta @ weight.to(dtype), below, ctx.compiled)
+        weighted = delta * s_rows  # at the first layer's pre-activation: a_out's and first_b's share
+        grad_a = weighted.sum(1).to(ctx.dtypes[0]) if ctx.needs_input_grad[0] else None
+        # first_b's weight gradient as (bᵀ g)ᵀ: the narrow product gᵀ b takes ~10× longer (MKL, 1,088 × 2 inputs)
+        grad_first_b = b.reshape(flat, -1).to(dtype).t().mm(weighted.reshape(flat, -1)).t().to(first_b.dtype)
+        grad_b = None
+        if ctx.needs_input_grad[1]:  # the stream's pairs only (the others are data), through W_b held column-major
+            stream = delta[:, start:stop].reshape(-1, delta.shape[-1])
+            column_major = first_b.to(dtype).t().contiguous().t()
+            grad_stream_b = (stream.mm(column_major).view(*t_mid.shape[:2], -1) * t_mid.to(dtype)).to(ctx.dtypes[1])
+            grad_b = th.zeros(b.shape, dtype=ctx.dtypes[1], device=b.device)
+            grad_b[:, start:stop] = grad_stream_b
+        return grad_a, grad_b, None, None, grad_first_b, *grad_hidden, *grad_out
+
 
 #: Below this many input or output features, :func:`template_matmul` multiplies and sums instead of a matrix product
 SMALL_MATMUL_DIM = 16
@@ -561,6 +674,21 @@ class ObservationModel(RecurrentObservationEncoder):
         :return: logits, shape (B, P)
         """
         return self.head(features, self.normalizer.features(states)).squeeze(-1)
+
+    def logits_two_stream(self, features: th.Tensor, states: th.Tensor, start: int, stop: int) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :meth:`logits` of all states, and of the states ``start:stop`` again for a loss that must train only what
+        produced them (P's proposals, scored by a frozen Z on detached features), in one pass of the head
+        (:meth:`SplitInputMLP.two_stream`).
+
+        :param features: encoded observations, shape (B, hidden)
+        :param states: states to score, shape (B, P, state_dim)
+        :param start: first state of the second stream
+        :param stop: end (exclusive) of the second stream
+        :return: logits of all states, (B, P), and of the states ``start:stop``, (B, stop − start)
+        """
+        logits, stream = self.head.two_stream(features, self.normalizer.features(states), start, stop)
+        return logits.squeeze(-1), stream.squeeze(-1)
 
 
 class Proposer(nn.Module):

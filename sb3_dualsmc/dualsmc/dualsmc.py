@@ -113,12 +113,13 @@ def _filter_loss_values(
     density_bandwidth: float,
     normalize: nn.Module,
     autocast: dict[str, Any],
+    shared_pass: bool = False,
 ) -> tuple[th.Tensor, th.Tensor | None]:
     """
     The adversarial filter's two losses (eq. 2) from given draws, as :meth:`DualSMC._filter_losses` computes them, in
     one function that ``compile_update`` compiles. P's loss is scored by Z with Z's parameters detached
     (``frozen_call``) and Z's loss sees P's proposals detached, so the gradient of their sum trains each network by
-    its own loss only.
+    its own loss only; with ``shared_pass`` one pass of Z's head gives both losses those gradients.
 
     :param observations: o_t, shape (B, obs_dim)
     :param hidden: Z's LSTM state before o_t, each (B, layers, hidden)
@@ -127,6 +128,7 @@ def _filter_loss_values(
     :param noise: P's noise ε, (B, n, noise_dim), None without a proposer
     :param uniform: uniform negatives (not yet conditioned), (B, n_u, D), or None
     :param normalize: the policy's state normaliser (the "l2" and "density" proposer losses compare normalised states)
+    :param shared_pass: the adversarial P's loss reads Z's pass over the proposals (``shared_proposal_pass``)
     :return: Z's loss and P's loss (None without a proposer)
     """
     n_k = particles.shape[1]
@@ -134,15 +136,22 @@ def _filter_loss_values(
         features, _ = z_model.encode(observations, hidden)
         proposals = proposer.propose(observations, noise) if proposer is not None and noise is not None else None
     candidates = [states.unsqueeze(1), particles]
+    shared = shared_pass and proposals is not None and proposer_loss == "adversarial"
     if proposals is not None:
         proposals = condition(proposals, observations)
-        candidates.append(proposals.detach())
+        candidates.append(proposals if shared else proposals.detach())
     if uniform is not None:
         candidates.append(condition(uniform, observations))
+    n_proposals = 0 if proposals is None else proposals.shape[1]
+    n_uniform = 0 if uniform is None else uniform.shape[1]
+    if shared:  # one pass of Z's head for both losses: the proposals as Z's negatives and as what P's loss scores
+        with th.autocast(**autocast):
+            logits, fooled = z_model.logits_two_stream(features, th.cat(candidates, dim=1), 1 + n_k, 1 + n_k + n_proposals)
+        z_loss = _discriminator_loss(logits.float(), n_k, n_proposals, n_uniform)
+        return z_loss, -F.logsigmoid(fooled.float()).mean()
     with th.autocast(**autocast):
         logits = z_model.logits(features, th.cat(candidates, dim=1)).float()
-    n_proposals = 0 if proposals is None else proposals.shape[1]
-    z_loss = _discriminator_loss(logits, n_k, n_proposals, 0 if uniform is None else uniform.shape[1])
+    z_loss = _discriminator_loss(logits, n_k, n_proposals, n_uniform)
     if proposals is None:
         return z_loss, None
     if proposer_loss == "adversarial":  # non-saturating generator loss, scored by a frozen Z
@@ -433,6 +442,12 @@ class DualSMC(OffPolicyAlgorithm):
         first update of each batch shape compiles (seconds to a minute; later processes reuse inductor's cache), also
         in ``update_process``'s learner at each ``learn``. Needs a C++ compiler on CPU. The filter's losses need flat
         (vector) observations (Dict observations raise an error); the LSTM filter's loss stays eager
+    :param shared_proposal_pass: with ``proposer_loss="adversarial"``, P's loss reads Z's scores of the proposals from
+        the pass of Z's head that Z's own loss makes (eq. 2: the proposals are negatives for Z and what P must make Z
+        accept), instead of a second forward and backward pass through a frozen Z
+        (:meth:`sb3_dualsmc.common.networks.SplitInputMLP.two_stream`). The same gradients up to float rounding: Z's
+        loss trains Z and not P, P's loss trains P and not Z, as before. One env at the paper's floor sizes, 8 + 8
+        negatives: ~20 % fewer FLOPs per update (docs/results.md, "Session 36")
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
     :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π (eq. 3).
@@ -520,6 +535,7 @@ class DualSMC(OffPolicyAlgorithm):
         compile_planner: bool | str = False,
         compile_filter: bool = False,
         compile_update: bool = False,
+        shared_proposal_pass: bool = True,
         full_observation: bool = False,
         planner_entropy_coef: str | float = "auto",
         ent_coef: str | float = "auto",
@@ -591,6 +607,7 @@ class DualSMC(OffPolicyAlgorithm):
         self.compile_planner = compile_planner
         self.compile_filter = compile_filter
         self.compile_update = compile_update
+        self.shared_proposal_pass = shared_proposal_pass
         self._compiled_filter_losses: Callable[..., tuple[th.Tensor, th.Tensor | None]] | None = None
         self._compiled_rl_losses: Callable[..., tuple[th.Tensor, ...]] | None = None
         self._update_pool: ThreadPoolExecutor | None = None
@@ -722,6 +739,8 @@ class DualSMC(OffPolicyAlgorithm):
             raise ValueError(f"compile_filter must be True or False, got {self.compile_filter!r}")
         if not isinstance(self.compile_update, bool | np.bool_):
             raise ValueError(f"compile_update must be True or False, got {self.compile_update!r}")
+        if not isinstance(self.shared_proposal_pass, bool | np.bool_):
+            raise ValueError(f"shared_proposal_pass must be True or False, got {self.shared_proposal_pass!r}")
         if not 0.0 <= float(self.exploration_episodes) <= 1.0:
             raise ValueError(f"exploration_episodes is a probability in [0, 1], got {self.exploration_episodes!r}")
         if not 0.0 <= float(self.proposer_fraction) <= 1.0:
@@ -879,6 +898,7 @@ class DualSMC(OffPolicyAlgorithm):
         "compile_planner",
         "compile_filter",
         "compile_update",
+        "shared_proposal_pass",
     )
 
     def set_hyperparameters(self, **changes: Any) -> None:
@@ -1272,6 +1292,8 @@ class DualSMC(OffPolicyAlgorithm):
         forward passes (Z's observation encoder, P's proposals) and every random draw run here; the returned terms
         compute the two losses, which train disjoint parameters: Z's loss sees P's particles detached, and P's
         gradient is taken with respect to P's parameters only (Z scores the proposals but is not trained by it).
+        With ``shared_proposal_pass`` (and the adversarial P) one term computes both from one pass of Z's head, with
+        the same gradients (:meth:`~sb3_dualsmc.common.networks.SplitInputMLP.two_stream`).
         """
         z_model, proposer = self.policy.observation_model, self.policy.proposer
         n_k = self.discriminator_negatives or self.n_particles
@@ -1291,14 +1313,30 @@ class DualSMC(OffPolicyAlgorithm):
         condition = self.particle_filter.condition  # the filter's own: observed components as observed
         if proposals is not None:
             proposals = condition(proposals, data.observations)
+        shared = self.shared_proposal_pass and proposals is not None and self.proposer_loss == "adversarial"
         candidates = [data.states.unsqueeze(1), particles]
         if proposals is not None:
-            candidates.append(proposals.detach())
+            candidates.append(proposals if shared else proposals.detach())
         n_u = self.discriminator_uniform_negatives
         if n_u > 0:  # a fixed reference: states uniform over the state space's box (given the observed components)
             low, high = self.policy.normalizer.low, self.policy.normalizer.high
             uniform = low + (high - low) * th.rand(particles.shape[0], n_u, low.shape[0], device=self.device)
             candidates.append(condition(uniform, data.observations))
+
+        if shared:
+
+            def filter_losses() -> th.Tensor:
+                # one pass of Z's head: Z's loss trains Z on all candidates (the proposals as data), P's loss reads the
+                # proposals' logits as if Z were frozen and its features detached (eq. 2; SplitInputMLP.two_stream)
+                with th.autocast(**autocast):
+                    logits, fooled = z_model.logits_two_stream(features, th.cat(candidates, dim=1), 1 + n_k, 1 + 2 * n_k)
+                z_loss = _discriminator_loss(logits.float(), n_k, n_k, n_u)
+                p_loss = -F.logsigmoid(fooled.float()).mean()
+                logs.setdefault("observation_loss", []).append(float(z_loss.detach()))
+                logs.setdefault("proposer_loss", []).append(float(p_loss.detach()))
+                return z_loss + p_loss
+
+            return [LossTerm(filter_losses)]
 
         def observation_loss() -> th.Tensor:
             with th.autocast(**autocast):
@@ -1349,6 +1387,7 @@ class DualSMC(OffPolicyAlgorithm):
         assert isinstance(self.particle_filter, ParticleFilter)
         inputs = (data.observations, (data.hidden_h, data.hidden_c), data.states, particles, noise, uniform)
         config = (self.proposer_loss, float(self.density_bandwidth), self.policy.normalizer, autocast)
+        config += (bool(self.shared_proposal_pass),)
 
         def losses() -> th.Tensor:
             compiled = self._compiled_filter_losses
