@@ -99,6 +99,21 @@ def _regression_proposer_loss(
     return -(th.logsumexp(log_kernel, dim=1) - math.log(proposals.shape[1])).mean()
 
 
+def _shared_pass_losses(
+    z_model: nn.Module, features: th.Tensor, candidates: list[th.Tensor], n_k: int, n_proposals: int, n_uniform: int
+) -> tuple[th.Tensor, th.Tensor]:
+    """
+    Z's loss and the adversarial P's loss (eq. 2) from one pass of Z's head (``shared_proposal_pass``): the
+    candidates are the true state, the n_k particles, the proposals (not detached) and the uniform negatives; Z's
+    loss trains Z on all of them as data, P's reads the proposals' logits as if Z were frozen
+    (:meth:`~sb3_dualsmc.common.networks.ObservationModel.logits_two_stream`). Call under the update's autocast.
+    """
+    start = 1 + n_k
+    logits, fooled = z_model.logits_two_stream(features, th.cat(candidates, dim=1), start, start + n_proposals)
+    z_loss = _discriminator_loss(logits.float(), n_k, n_proposals, n_uniform)
+    return z_loss, -F.logsigmoid(fooled.float()).mean()
+
+
 def _filter_loss_values(
     z_model: nn.Module,
     proposer: nn.Module | None,
@@ -146,9 +161,7 @@ def _filter_loss_values(
     n_uniform = 0 if uniform is None else uniform.shape[1]
     if shared:  # one pass of Z's head for both losses: the proposals as Z's negatives and as what P's loss scores
         with th.autocast(**autocast):
-            logits, fooled = z_model.logits_two_stream(features, th.cat(candidates, dim=1), 1 + n_k, 1 + n_k + n_proposals)
-        z_loss = _discriminator_loss(logits.float(), n_k, n_proposals, n_uniform)
-        return z_loss, -F.logsigmoid(fooled.float()).mean()
+            return _shared_pass_losses(z_model, features, candidates, n_k, n_proposals, n_uniform)
     with th.autocast(**autocast):
         logits = z_model.logits(features, th.cat(candidates, dim=1)).float()
     z_loss = _discriminator_loss(logits, n_k, n_proposals, n_uniform)
@@ -371,12 +384,13 @@ class DualSMC(OffPolicyAlgorithm):
         it plans for several envs at once (n_envs × N × M ≥ 256 rows), under bfloat16 autocast; every network's
         output layer stays float32. ``"auto"``: on CUDA with bf16 support, and on CPUs with AMX (where it is 2-3×
         faster at these batch sizes).
-    :param parallel_update: compute each gradient update's losses on two threads: Z's loss on the calling thread,
-        P's, T's, Q's, π's and α's on a worker (they train disjoint parameters, so the update is the same as on one
-        thread). The ops are too small for torch's intra-op threads to pay, so two threads of half the budget each
-        are faster: while ``learn`` runs, acting and each update thread get ``torch.get_num_threads() // 2`` intra-op
-        threads. ``"auto"``: on CPU when torch may use two threads or more and several envs are acted for in one batch
-        (with one env, acting at half the threads costs what the update gains: docs/results.md, "Speed")
+    :param parallel_update: compute each gradient update's losses on two threads: Z's loss on the calling thread (with
+        P's, from the same pass, under ``shared_proposal_pass``), the others on a worker (they train disjoint
+        parameters, so the update is the same as on one thread). The ops are too small for torch's intra-op threads
+        to pay, so two threads of half the budget each are faster: while ``learn`` runs, acting and each update thread
+        get ``torch.get_num_threads() // 2`` intra-op threads. ``"auto"``: on CPU when torch may use two threads or
+        more and several envs are acted for in one batch (with one env, acting at half the threads costs what the
+        update gains: docs/results.md, "Speed")
     :param async_update: overlap each ``train`` call's last gradient update with the next env step: its batch, its
         random draws and its forward passes run on the calling thread, its backward pass on a worker thread while
         the agent acts (filter update and planner), and its optimizer step is applied before the next update and at
@@ -446,8 +460,9 @@ class DualSMC(OffPolicyAlgorithm):
         the pass of Z's head that Z's own loss makes (eq. 2: the proposals are negatives for Z and what P must make Z
         accept), instead of a second forward and backward pass through a frozen Z
         (:meth:`sb3_dualsmc.common.networks.SplitInputMLP.two_stream`). The same gradients up to float rounding: Z's
-        loss trains Z and not P, P's loss trains P and not Z, as before. One env at the paper's floor sizes, 8 + 8
-        negatives: ~20 % fewer FLOPs per update (docs/results.md, "Session 36")
+        loss trains Z and not P, P's loss trains P and not Z, as before. One env at the paper's floor sizes: 1.34 →
+        1.20 GFLOP per update at 8 + 8 negatives (2.32 → 2.04 at 16 + 16), the update ≈ 10 % faster eager and
+        compiled (docs/results.md, "Session 36")
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
     :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π (eq. 3).
@@ -1326,12 +1341,8 @@ class DualSMC(OffPolicyAlgorithm):
         if shared:
 
             def filter_losses() -> th.Tensor:
-                # one pass of Z's head: Z's loss trains Z on all candidates (the proposals as data), P's loss reads the
-                # proposals' logits as if Z were frozen and its features detached (eq. 2; SplitInputMLP.two_stream)
-                with th.autocast(**autocast):
-                    logits, fooled = z_model.logits_two_stream(features, th.cat(candidates, dim=1), 1 + n_k, 1 + 2 * n_k)
-                z_loss = _discriminator_loss(logits.float(), n_k, n_k, n_u)
-                p_loss = -F.logsigmoid(fooled.float()).mean()
+                with th.autocast(**autocast):  # one pass of Z's head for both losses
+                    z_loss, p_loss = _shared_pass_losses(z_model, features, candidates, n_k, n_k, n_u)
                 logs.setdefault("observation_loss", []).append(float(z_loss.detach()))
                 logs.setdefault("proposer_loss", []).append(float(p_loss.detach()))
                 return z_loss + p_loss
