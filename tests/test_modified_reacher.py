@@ -350,20 +350,32 @@ def test_the_filter_and_the_discriminator_take_the_observed_joints_as_observed()
     model.learn(100)
     data = model.replay_buffer.sample(8)
     np.testing.assert_array_equal(data.particles[..., :6], data.observations[:, None, :6].expand(-1, 16, -1))
+    for shared_pass in (True, False):
+        model.shared_proposal_pass = shared_pass
+        scored = scored_by_z(model, data)
+        # Z's loss: the true state, the filter's particles, the proposals and the uniform negatives (K = 16 negatives of
+        # each kind, 4 uniform); P's: the proposals, in the same pass (shared_proposal_pass) or in a second one
+        assert len(scored) == (1 if shared_pass else 2) and scored[0].shape[1] == 1 + 16 + 16 + 4
+        for states in scored:
+            th.testing.assert_close(states[..., :6], data.observations[:, None, :6].expand_as(states[..., :6]))
+        assert not th.allclose(scored[0][:, 1:, 6:], data.states[:, None, 6:].expand(-1, scored[0].shape[1] - 1, -1))
+
+
+def scored_by_z(model, data) -> list:
+    """The states Z scores in each of its passes (``logits`` or ``logits_two_stream``) while the filter's losses run."""
     scored = []
     z_model = model.policy.observation_model
-    logits = z_model.logits
+    logits, two_stream = z_model.logits, z_model.logits_two_stream
     z_model.logits = lambda features, states: scored.append(states.detach()) or logits(features, states)
+    z_model.logits_two_stream = lambda features, states, *stream: (
+        scored.append(states.detach()) or two_stream(features, states, *stream)
+    )
     try:
         for term in model._filter_losses(data, {}):
             term.compute()
     finally:
-        del z_model.logits
-    # Z's loss: the true state, the filter's particles, the proposals and the uniform negatives; P's: the proposals
-    assert len(scored) == 2 and scored[0].shape[1] == 1 + 16 + 16 + 4  # K = 16 negatives of each kind, 4 uniform
-    for states in scored:
-        th.testing.assert_close(states[..., :6], data.observations[:, None, :6].expand_as(states[..., :6]))
-    assert not th.allclose(scored[0][:, 1:, 6:], data.states[:, None, 6:].expand(-1, scored[0].shape[1] - 1, -1))
+        del z_model.logits, z_model.logits_two_stream
+    return scored
 
 
 def test_observed_state_dims_can_be_switched_off_and_are_validated():

@@ -98,18 +98,43 @@ def test_two_stream_refuses_heads_it_cannot_route() -> None:
 def test_the_filter_losses_train_every_network_as_two_passes_do(compile_update, kwargs) -> None:
     """The update's gradient of every parameter (Z's encoder and head, P) and the logged losses are those of the
     separate passes, eager and compiled (the proposals sit between the particles and the uniform negatives)."""
-    model = tiny_model(discriminator_negatives=N_NEGATIVES, learning_starts=40, compile_update=compile_update, **kwargs)
+    model = tiny_model(discriminator_negatives=N_NEGATIVES, learning_starts=40, **kwargs)
     model.learn(50)
+    model.compile_update = compile_update  # (only the filter's losses are compiled, after an eager learn: faster)
     model.shared_proposal_pass = False
     separate, separate_logs, separate_next = update_gradients(model, 7)
     model.shared_proposal_pass = True
     shared, shared_logs, shared_next = update_gradients(model, 7)
+    assert (model._compiled_filter_losses is not None) == compile_update  # (it ran compiled where asked)
     assert th.equal(shared_next, separate_next)  # the same draws
     assert set(shared) == set(separate)
     assert any(name.startswith("proposer.") for name in shared) and any(".head." in name for name in shared)
     for name, grad in shared.items():
         th.testing.assert_close(grad, separate[name], rtol=1e-4, atol=1e-6, msg=name)
     assert shared_logs.keys() == separate_logs.keys() == {"observation_loss", "proposer_loss"}
+    for key in shared_logs:
+        assert shared_logs[key] == pytest.approx(separate_logs[key], rel=1e-5)
+
+
+def test_at_the_papers_sizes_the_gradients_are_the_two_passes() -> None:
+    """The zoo's floor entry (K = 100, 256-wide networks, batch 64) at 8 + 8 negatives: every parameter's gradient, after
+    a few updates, is the two passes' to float rounding (the curves of either setting then differ only by rounding)."""
+    from sb3_dualsmc import DualSMC, zoo
+
+    entry = zoo.config_entry(zoo.ALGO, "FloorPositioning-v0")
+    kwargs = zoo.constructor_kwargs({k: v for k, v in entry.items() if k not in ("n_timesteps", "policy", "callback")}, 2)
+    model = DualSMC(
+        "MlpPolicy", "FloorPositioning-v0", seed=0, **{**kwargs, "discriminator_negatives": 8, "learning_starts": 64}
+    )
+    assert model.n_particles == 100 and model.batch_size == 64
+    model.learn(70)
+    model.shared_proposal_pass = False
+    separate, separate_logs, _ = update_gradients(model, 3)
+    model.shared_proposal_pass = True
+    shared, shared_logs, _ = update_gradients(model, 3)
+    assert set(shared) == set(separate) and len(shared) > 20
+    for name, grad in shared.items():
+        th.testing.assert_close(grad, separate[name], rtol=1e-4, atol=1e-5 * separate[name].abs().max().item(), msg=name)
     for key in shared_logs:
         assert shared_logs[key] == pytest.approx(separate_logs[key], rel=1e-5)
 
