@@ -93,6 +93,22 @@ def test_two_stream_refuses_heads_it_cannot_route() -> None:
         head.two_stream(a, b, 20, 30)
 
 
+def gradients_both_ways(model, seed: int) -> tuple[tuple, tuple]:
+    """``update_gradients`` from the same draws with the two passes, then with the shared pass."""
+    model.shared_proposal_pass = False
+    separate = update_gradients(model, seed)
+    model.shared_proposal_pass = True
+    return separate, update_gradients(model, seed)
+
+
+def assert_same_gradients(shared: dict, separate: dict, atol: float = 1e-6, atol_of_largest: float = 0.0) -> None:
+    """Every parameter trained by both, with the same gradient (``atol`` plus ``atol_of_largest`` × its largest entry)."""
+    assert set(shared) == set(separate)
+    for name, grad in shared.items():
+        tolerance = atol + atol_of_largest * separate[name].abs().max().item()
+        th.testing.assert_close(grad, separate[name], rtol=1e-4, atol=tolerance, msg=name)
+
+
 @pytest.mark.parametrize("compile_update", [False, True])
 @pytest.mark.parametrize("kwargs", [{}, {"discriminator_uniform_negatives": 3}])
 def test_the_filter_losses_train_every_network_as_two_passes_do(compile_update, kwargs) -> None:
@@ -101,16 +117,11 @@ def test_the_filter_losses_train_every_network_as_two_passes_do(compile_update, 
     model = tiny_model(discriminator_negatives=N_NEGATIVES, learning_starts=40, **kwargs)
     model.learn(50)
     model.compile_update = compile_update  # (only the filter's losses are compiled, after an eager learn: faster)
-    model.shared_proposal_pass = False
-    separate, separate_logs, separate_next = update_gradients(model, 7)
-    model.shared_proposal_pass = True
-    shared, shared_logs, shared_next = update_gradients(model, 7)
+    (separate, separate_logs, separate_next), (shared, shared_logs, shared_next) = gradients_both_ways(model, 7)
     assert (model._compiled_filter_losses is not None) == compile_update  # (it ran compiled where asked)
     assert th.equal(shared_next, separate_next)  # the same draws
-    assert set(shared) == set(separate)
     assert any(name.startswith("proposer.") for name in shared) and any(".head." in name for name in shared)
-    for name, grad in shared.items():
-        th.testing.assert_close(grad, separate[name], rtol=1e-4, atol=1e-6, msg=name)
+    assert_same_gradients(shared, separate)
     assert shared_logs.keys() == separate_logs.keys() == {"observation_loss", "proposer_loss"}
     for key in shared_logs:
         assert shared_logs[key] == pytest.approx(separate_logs[key], rel=1e-5)
@@ -122,19 +133,15 @@ def test_at_the_papers_sizes_the_gradients_are_the_two_passes() -> None:
     from sb3_dualsmc import DualSMC, zoo
 
     entry = zoo.config_entry(zoo.ALGO, "FloorPositioning-v0")
-    kwargs = zoo.constructor_kwargs({k: v for k, v in entry.items() if k not in ("n_timesteps", "policy", "callback")}, 2)
+    kwargs = zoo.constructor_kwargs({k: v for k, v in entry.items() if k not in ("n_timesteps", "policy")}, 2)
     model = DualSMC(
         "MlpPolicy", "FloorPositioning-v0", seed=0, **{**kwargs, "discriminator_negatives": 8, "learning_starts": 64}
     )
     assert model.n_particles == 100 and model.batch_size == 64
     model.learn(70)
-    model.shared_proposal_pass = False
-    separate, separate_logs, _ = update_gradients(model, 3)
-    model.shared_proposal_pass = True
-    shared, shared_logs, _ = update_gradients(model, 3)
-    assert set(shared) == set(separate) and len(shared) > 20
-    for name, grad in shared.items():
-        th.testing.assert_close(grad, separate[name], rtol=1e-4, atol=1e-5 * separate[name].abs().max().item(), msg=name)
+    (separate, separate_logs, _), (shared, shared_logs, _) = gradients_both_ways(model, 3)
+    assert len(shared) > 20
+    assert_same_gradients(shared, separate, atol=0.0, atol_of_largest=1e-5)
     for key in shared_logs:
         assert shared_logs[key] == pytest.approx(separate_logs[key], rel=1e-5)
 
@@ -142,13 +149,8 @@ def test_at_the_papers_sizes_the_gradients_are_the_two_passes() -> None:
 def test_with_an_image_encoder_shared_by_z_and_p_the_gradients_are_the_two_passes() -> None:
     model = image_model(discriminator_negatives=N_NEGATIVES, learning_starts=10)
     model.learn(12)
-    model.shared_proposal_pass = False
-    separate = update_gradients(model, 3)[0]
-    model.shared_proposal_pass = True
-    shared = update_gradients(model, 3)[0]
-    assert set(shared) == set(separate)
-    for name, grad in shared.items():
-        th.testing.assert_close(grad, separate[name], rtol=1e-4, atol=1e-6, msg=name)
+    (separate, *_), (shared, *_) = gradients_both_ways(model, 3)
+    assert_same_gradients(shared, separate)
 
 
 def test_shared_proposal_pass_is_validated() -> None:

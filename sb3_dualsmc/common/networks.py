@@ -42,6 +42,12 @@ def allow_rnn() -> Any:
     return th._dynamo.config.patch(allow_rnn=True)
 
 
+def _relu_backward(grad: th.Tensor, out: th.Tensor, compiled: bool) -> th.Tensor:
+    """ReLU's backward from its output: eager's fused kernel, or grad · sign(out) inside a compiled graph (whose
+    partitioner would otherwise save the boolean mask, which inductor's CPU code stores slowly: :class:`ReLU`)."""
+    return grad * th.sign(out) if compiled else th.ops.aten.threshold_backward(grad, out, 0)
+
+
 class _SignBackwardReLU(th.autograd.Function):
     """max(x, 0) whose backward is grad · sign(out): the same gradient as ReLU's (the sign of a ReLU output is 0 or
     1), computed from the saved float output instead of a saved boolean mask."""
@@ -55,7 +61,7 @@ class _SignBackwardReLU(th.autograd.Function):
     @staticmethod
     def backward(ctx: Any, grad: th.Tensor) -> th.Tensor:
         (out,) = ctx.saved_tensors
-        return grad * th.sign(out)
+        return _relu_backward(grad, out, compiled=True)
 
 
 def relu(x: th.Tensor) -> th.Tensor:
@@ -164,12 +170,6 @@ class SplitInputMLP(nn.Module):
         for layer in linears:
             weights += [layer.weight, layer.bias]
         return _TwoStreamHead.apply(self.first_a(a), b, start, stop, *weights)
-
-
-def _relu_backward(grad: th.Tensor, out: th.Tensor, compiled: bool) -> th.Tensor:
-    """ReLU's backward from its output: eager's fused kernel, or grad · sign(out) inside a compiled graph (whose
-    partitioner would otherwise save the boolean mask, which inductor's CPU code stores slowly: :class:`ReLU`)."""
-    return grad * th.sign(out) if compiled else th.ops.aten.threshold_backward(grad, out, 0)
 
 
 class _TwoStreamHead(th.autograd.Function):
