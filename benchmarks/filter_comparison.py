@@ -113,8 +113,7 @@ def main() -> None:
     scripted = make_scripted_class()
     from sb3_dualsmc import zoo
 
-    entry = zoo.config_entry("dualsmc", "FloorPositioning-v0", ROOT / "zoo_configs")
-    entry = {k: v for k, v in entry.items() if k not in ("n_timesteps", "policy")}
+    entry = zoo.algorithm_entry("dualsmc", "FloorPositioning-v0", ROOT / "zoo_configs")
     entry.update(learning_starts=200, **json.loads(args.kwargs))
     config = zoo.constructor_kwargs(entry, n_actions=2)  # the zoo's noise_type / policy_kwargs strings turned into objects
     results: dict = {"steps": args.steps, "episodes": args.episodes, "seed": args.seed, "config": entry, "filters": {}}

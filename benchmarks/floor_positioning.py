@@ -46,8 +46,7 @@ def load_hyperparameters(env_id: str) -> dict:
     """The DualSMC entry of zoo_configs/dualsmc.yml for ``env_id``, without the zoo's n_timesteps and policy."""
     from sb3_dualsmc import zoo
 
-    entry = zoo.config_entry(zoo.ALGO, env_id, ROOT / "zoo_configs")
-    return {k: v for k, v in entry.items() if k not in ("n_timesteps", "policy")}
+    return zoo.algorithm_entry(zoo.ALGO, env_id, ROOT / "zoo_configs")
 
 
 def plot_episode(model, env_id: str, path: Path, make_env) -> None:

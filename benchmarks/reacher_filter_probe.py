@@ -91,8 +91,7 @@ def main() -> None:
 
     from sb3_dualsmc import zoo
 
-    entry = zoo.config_entry("dualsmc", "ModifiedReacher-v0", ROOT / "zoo_configs")
-    entry = {k: v for k, v in entry.items() if k not in ("n_timesteps", "policy")}
+    entry = zoo.algorithm_entry("dualsmc", "ModifiedReacher-v0", ROOT / "zoo_configs")
     entry.update(learning_starts=500, **json.loads(args.kwargs))
     config = zoo.constructor_kwargs(entry, n_actions=2)
     out = Path(args.out)

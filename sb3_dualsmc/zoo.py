@@ -557,13 +557,26 @@ def config_entry(algo: str, env_id: str, config_dir: str | Path = CONFIG_DIR) ->
         return dict(yaml.safe_load(f)[env_id])
 
 
+def algorithm_entry(algo: str, env_id: str, config_dir: str | Path = CONFIG_DIR) -> dict[str, Any]:
+    """
+    The entry for ``env_id`` without the zoo's ``n_timesteps`` and ``policy``: the hyperparameters of a script that
+    builds the model itself (``constructor_kwargs`` turns them into the constructor's arguments).
+
+    :param algo: the zoo algorithm (``"dualsmc"``)
+    :param env_id: the environment's id
+    :param config_dir: folder of the ``<algo>.yml`` files
+    """
+    entry = config_entry(algo, env_id, config_dir)
+    return {k: v for k, v in entry.items() if k not in ("n_timesteps", "policy")}
+
+
 def constructor_kwargs(entry: dict[str, Any], n_actions: int) -> dict[str, Any]:
     """
     An entry's keys as the algorithm's constructor takes them, preprocessed as the zoo does: a ``policy_kwargs``
     string (``"dict(...)"``) evaluated, ``noise_type`` / ``noise_std`` turned into SB3's ``action_noise``, and
     ``callback`` left out (the zoo's ``train`` builds it; a script that builds the model itself passes its callbacks to
     ``learn``, e.g. ``benchmarks/floor_positioning.py --schedule``). The zoo's other own keys (``n_timesteps``,
-    ``policy``, ``n_envs``, ``frame_stack``) are the caller's to remove first.
+    ``policy``, ``n_envs``, ``frame_stack``) are the caller's to remove first (``algorithm_entry`` leaves out the first two).
 
     :param entry: the entry (not modified)
     :param n_actions: size of the action, for the noise

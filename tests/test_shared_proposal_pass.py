@@ -132,8 +132,7 @@ def test_at_the_papers_sizes_the_gradients_are_the_two_passes() -> None:
     a few updates, is the two passes' to float rounding (the curves of either setting then differ only by rounding)."""
     from sb3_dualsmc import DualSMC, zoo
 
-    entry = zoo.config_entry(zoo.ALGO, "FloorPositioning-v0")
-    kwargs = zoo.constructor_kwargs({k: v for k, v in entry.items() if k not in ("n_timesteps", "policy")}, 2)
+    kwargs = zoo.constructor_kwargs(zoo.algorithm_entry(zoo.ALGO, "FloorPositioning-v0"), 2)
     model = DualSMC(
         "MlpPolicy", "FloorPositioning-v0", seed=0, **{**kwargs, "discriminator_negatives": 8, "learning_starts": 64}
     )

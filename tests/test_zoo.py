@@ -242,7 +242,9 @@ def test_the_floor_entry_holds_the_shipped_agents_recipe_and_the_package_copy_is
     ]
     assert entry["n_timesteps"] == 250_000 and entry["target_entropy"] == 0.0 and "proposer_loss" not in entry
     # scripts that build the model from the entry (the benchmarks) get constructor arguments only: no callback
-    kwargs = zoo.constructor_kwargs({k: v for k, v in entry.items() if k not in ("n_timesteps", "policy")}, 2)
+    hyperparameters = zoo.algorithm_entry(zoo.ALGO, ENV_ID)
+    assert hyperparameters == {k: v for k, v in entry.items() if k not in ("n_timesteps", "policy")}
+    kwargs = zoo.constructor_kwargs(hyperparameters, 2)
     assert "callback" not in kwargs and "noise_type" not in kwargs and "action_noise" in kwargs
     shipped = yaml.safe_load((zoo.TRAINED_AGENTS_DIR / "dualsmc" / f"{ENV_ID}_1" / ENV_ID / "config.yml").read_text())
     # the shipped agent's config is the entry with the schedule's changes applied
