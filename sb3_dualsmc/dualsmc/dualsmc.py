@@ -99,6 +99,11 @@ def _regression_proposer_loss(
     return -(th.logsumexp(log_kernel, dim=1) - math.log(proposals.shape[1])).mean()
 
 
+def _reads_shared_pass(shared_pass: bool, proposals: th.Tensor | None, proposer_loss: str) -> bool:
+    """Whether P's loss reads Z's pass over the proposals: ``shared_proposal_pass`` on, P proposing, P adversarial."""
+    return shared_pass and proposals is not None and proposer_loss == "adversarial"
+
+
 def _shared_pass_losses(
     z_model: nn.Module, features: th.Tensor, candidates: list[th.Tensor], n_k: int, n_proposals: int, n_uniform: int
 ) -> tuple[th.Tensor, th.Tensor]:
@@ -151,7 +156,7 @@ def _filter_loss_values(
         features, _ = z_model.encode(observations, hidden)
         proposals = proposer.propose(observations, noise) if proposer is not None and noise is not None else None
     candidates = [states.unsqueeze(1), particles]
-    shared = shared_pass and proposals is not None and proposer_loss == "adversarial"
+    shared = _reads_shared_pass(shared_pass, proposals, proposer_loss)
     if proposals is not None:
         proposals = condition(proposals, observations)
         candidates.append(proposals if shared else proposals.detach())
@@ -1328,7 +1333,7 @@ class DualSMC(OffPolicyAlgorithm):
         condition = self.particle_filter.condition  # the filter's own: observed components as observed
         if proposals is not None:
             proposals = condition(proposals, data.observations)
-        shared = self.shared_proposal_pass and proposals is not None and self.proposer_loss == "adversarial"
+        shared = _reads_shared_pass(self.shared_proposal_pass, proposals, self.proposer_loss)
         candidates = [data.states.unsqueeze(1), particles]
         if proposals is not None:
             candidates.append(proposals if shared else proposals.detach())
