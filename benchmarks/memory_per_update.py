@@ -65,8 +65,8 @@ def allocation_growth(
 
     :return: ``bytes_more_after`` (count -> bytes live then and not at the first snapshot), ``bytes_per_update`` (the
         slope between the first and the last count), ``gc_census_before_after`` (:func:`gc_census` before the first
-        snapshot and after the last) and ``largest`` (the ``top`` largest growths by traceback at the last count, as
-        ``tracemalloc.StatisticDiff``)
+        snapshot and after the last) and ``largest`` (the ``top`` largest growths by traceback at the last count: bytes,
+        blocks, ``at`` (the package's line, :func:`package_frame`) and the last six frames)
     :param frames: frames of each allocation's traceback that ``tracemalloc`` keeps (1 is fastest; 25 says where)
     """
     if len(counts) < 2 or counts[0] <= 0 or sorted(counts) != list(counts):
@@ -88,8 +88,18 @@ def allocation_growth(
     finally:
         tracemalloc.stop()
     slope = (differences[counts[-1]] - differences[counts[0]]) / (counts[-1] - counts[0])
-    largest = [d for d in snapshot.compare_to(first, "traceback") if d.size_diff > 0][:top]
-    census_after = gc_census()
+    largest = [
+        {
+            "bytes": d.size_diff,
+            "blocks": d.count_diff,
+            "at": str(package_frame(d.traceback)),
+            "traceback": "\n".join(d.traceback.format(limit=6)),
+        }
+        for d in snapshot.compare_to(first, "traceback")[:top]
+        if d.size_diff > 0
+    ]
+    del first, snapshot  # (the snapshots' own objects are not the model's)
+    census_after = gc_census()  # (a few objects more than census_before are this function's own: its results)
     return {
         "bytes_more_after": differences,
         "bytes_per_update": slope,
@@ -121,9 +131,7 @@ def main() -> None:
     for n, difference in growth["bytes_more_after"].items():
         print(f"after {n} updates: {difference} bytes more than after the warm-up")
     for d in growth["largest"]:
-        print(f"+{d.size_diff} B in {d.count_diff} blocks, at")
-        for line in d.traceback.format(limit=6):
-            print("   ", line)
+        print(f"+{d['bytes']} B in {d['blocks']} blocks, at\n{d['traceback']}")
     results = {
         **run_stamp(args.seed),
         "kwargs": kwargs,
@@ -131,9 +139,7 @@ def main() -> None:
         "bytes_more_after": {str(n): b for n, b in growth["bytes_more_after"].items()},
         "bytes_per_update": round(growth["bytes_per_update"], 2),
         "gc_census_before_after": growth["gc_census_before_after"],
-        "largest_by_traceback": [
-            {"bytes": d.size_diff, "blocks": d.count_diff, "at": str(package_frame(d.traceback))} for d in growth["largest"]
-        ],
+        "largest_by_traceback": [{k: d[k] for k in ("bytes", "blocks", "at")} for d in growth["largest"]],
     }
     write_labelled(results, args.label or f"updates {counts}, {args.kwargs}", args.out)
 
