@@ -65,8 +65,9 @@ def allocation_growth(
 
     :return: ``bytes_more_after`` (count -> bytes live then and not at the first snapshot), ``bytes_per_update`` (the
         slope between the first and the last count), ``gc_census_before_after`` (:func:`gc_census` before the first
-        snapshot and after the last) and ``largest`` (the ``top`` largest growths by traceback at the last count: bytes,
-        blocks, ``at`` (the package's line, :func:`package_frame`) and the last six frames)
+        snapshot and after the last), ``gc_objects_after`` (count -> the objects gc tracks then) and ``largest`` (the
+        ``top`` largest growths by traceback at the last count: bytes, blocks, ``at`` (the package's line,
+        :func:`package_frame`) and the last six frames)
     :param frames: frames of each allocation's traceback that ``tracemalloc`` keeps (1 is fastest; 25 says where)
     """
     if len(counts) < 2 or counts[0] <= 0 or sorted(counts) != list(counts):
@@ -78,11 +79,12 @@ def allocation_growth(
     try:
         ignore = [tracemalloc.Filter(False, tracemalloc.__file__)]
         first = tracemalloc.take_snapshot().filter_traces(ignore)
-        done, differences, snapshot = 0, {}, first
+        done, differences, objects, snapshot = 0, {}, {}, first
         for n in counts:
             run_updates(n - done)
+            done, snapshot = n, None  # (the last count's snapshot is not counted at this one)
             gc.collect()
-            done = n
+            objects[n] = len(gc.get_objects())  # (the list is freed before the snapshot)
             snapshot = tracemalloc.take_snapshot().filter_traces(ignore)
             differences[n] = sum(d.size_diff for d in snapshot.compare_to(first, "filename"))
     finally:
@@ -104,6 +106,7 @@ def allocation_growth(
         "bytes_more_after": differences,
         "bytes_per_update": slope,
         "gc_census_before_after": [list(census_before), list(census_after)],
+        "gc_objects_after": objects,
         "largest": largest,
     }
 
@@ -128,8 +131,10 @@ def main() -> None:
         model.train(gradient_steps=n, batch_size=model.batch_size)
 
     growth = allocation_growth(run_updates, args.warmup, counts, args.top)
+    objects_before = growth["gc_census_before_after"][0][0]
     for n, difference in growth["bytes_more_after"].items():
-        print(f"after {n} updates: {difference} bytes more than after the warm-up")
+        more_objects = growth["gc_objects_after"][n] - objects_before
+        print(f"after {n} updates: {difference} bytes and {more_objects} gc-tracked objects more than after the warm-up")
     for d in growth["largest"]:
         print(f"+{d['bytes']} B in {d['blocks']} blocks, at\n{d['traceback']}")
     results = {
@@ -139,6 +144,7 @@ def main() -> None:
         "bytes_more_after": {str(n): b for n, b in growth["bytes_more_after"].items()},
         "bytes_per_update": round(growth["bytes_per_update"], 2),
         "gc_census_before_after": growth["gc_census_before_after"],
+        "gc_objects_after": {str(n): k for n, k in growth["gc_objects_after"].items()},
         "largest_by_traceback": [{k: d[k] for k in ("bytes", "blocks", "at")} for d in growth["largest"]],
     }
     write_labelled(results, args.label or f"updates {counts}, {args.kwargs}", args.out)

@@ -24,6 +24,17 @@ def test_the_growth_per_update_is_what_each_update_leaves_live() -> None:
     assert growth["bytes_more_after"][150] > growth["bytes_more_after"][50] > 50 * 1000
 
 
+def test_the_objects_an_update_leaves_are_counted_at_each_count() -> None:
+    kept: list[list] = []
+
+    def keeping_a_list(n: int) -> None:  # a gc-tracked object per "update"
+        kept.extend([i] for i in range(n))
+
+    growth = allocation_growth(keeping_a_list, warmup=10, counts=[50, 150])
+    more = growth["gc_objects_after"][150] - growth["gc_objects_after"][50]
+    assert abs(more - 100) <= 2  # (a few objects come and go with the measurement itself)
+
+
 def test_an_update_that_frees_everything_grows_by_nothing() -> None:
     def freeing(n: int) -> None:
         for _ in range(n):
