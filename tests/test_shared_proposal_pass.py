@@ -155,3 +155,32 @@ def test_with_an_image_encoder_shared_by_z_and_p_the_gradients_are_the_two_passe
 def test_shared_proposal_pass_is_validated() -> None:
     with pytest.raises(ValueError, match="shared_proposal_pass must be True or False"):
         tiny_model(shared_proposal_pass="yes")
+
+
+def test_the_benchmark_on_a_saved_run_finds_the_two_passes_gradients(tmp_path, monkeypatch) -> None:
+    """``benchmarks/shared_pass_gradients.py`` on a run folder (model and replay buffer, as floor_positioning.py saves
+    them): the same gradients both ways, and its comparison sees a difference where there is one."""
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import shared_pass_gradients
+
+    model = tiny_model(discriminator_negatives=N_NEGATIVES, learning_starts=40)
+    model.learn(60)
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "replay_buffer.pkl")
+    out = tmp_path / "gradients.json"
+    argv = ["shared_pass_gradients.py", "--run-dir", str(tmp_path), "--draws", "2", "--label", "tiny", "--out", str(out)]
+    monkeypatch.setattr(sys, "argv", argv)
+    shared_pass_gradients.main()
+    result = json.loads(out.read_text())["tiny"]
+    assert result["env_steps"] == 60 and len(result["rows"]) == 2
+    assert result["worst_relative"] < 1e-5 and result["min_cosine"] > 1 - 1e-9
+    grads = {"w": th.tensor([1.0, -2.0]), "b": th.tensor([0.5])}
+    assert shared_pass_gradients.compare(grads, grads)["worst_relative"] == 0.0
+    changed = shared_pass_gradients.compare(grads, {**grads, "w": th.tensor([1.0, -2.2])})
+    assert changed["worst_parameter"] == "w" and changed["worst_relative"] == pytest.approx(0.1)
+    with pytest.raises(ValueError, match="different parameters"):
+        shared_pass_gradients.compare(grads, {"w": grads["w"]})
