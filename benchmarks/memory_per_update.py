@@ -12,7 +12,8 @@ last update's batch, optimizer and autograd caches, pools that grew once) and, i
 with the number of updates. The slope between the first and the last count is the growth per update (bytes); the
 largest differences by traceback at the last count say where the fixed part lives. ``tracemalloc`` sees Python's
 allocations (objects, and tensors' Python wrappers), not the tensors' storage from torch's C++ allocator: those are
-counted by the gc census also recorded (objects gc tracks, tensors among them and their bytes). Objects on the
+counted by the gc census also recorded (objects gc tracks, tensors among them and their bytes, before and after; the
+objects also at each count, so that a container left per update shows as a slope). Objects on the
 interpreter's free lists (floats, tuples, dicts, ... kept for reuse) still count as allocated for ``tracemalloc``, at
 the line that first made them: a fixed part that fills once, then stops growing.
 """
