@@ -74,13 +74,12 @@ def allocation_growth(
     if len(counts) < 2 or counts[0] <= 0 or sorted(counts) != list(counts):
         raise ValueError(f"counts must be at least two increasing positive update counts, got {counts}")
     run_updates(warmup)
-    gc.collect()
     census_before = gc_census()  # (before tracing: the census's own list is not the model's)
     tracemalloc.start(frames)
     try:
         ignore = [tracemalloc.Filter(False, tracemalloc.__file__)]
         first = tracemalloc.take_snapshot().filter_traces(ignore)
-        done, differences, objects, snapshot = 0, {}, {}, first
+        done, differences, objects, snapshot = 0, {}, {}, None
         for n in counts:
             run_updates(n - done)
             done, snapshot = n, None  # (the last count's snapshot is not counted at this one)

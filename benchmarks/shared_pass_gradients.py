@@ -45,19 +45,25 @@ def filter_gradients(model, seed: int) -> tuple[dict[str, th.Tensor], dict[str, 
     return grads, logs
 
 
-def proposal_logits(model, seed: int) -> th.Tensor:
-    """Z's logits of P's proposals for the batch that ``filter_gradients(model, seed)`` draws (no gradient)."""
-    th.manual_seed(seed)
-    np.random.seed(seed)
-    data = model.replay_buffer.sample(model.batch_size)
-    z_model, proposer = model.policy.observation_model, model.policy.proposer
-    n_k = model.discriminator_negatives or model.n_particles
-    with th.no_grad():
-        if n_k < model.n_particles:  # the same draw as _filter_losses makes first
-            th.rand(data.particles.shape[:2])
-        features, _ = z_model.encode(data.observations, (data.hidden_h, data.hidden_c))
-        proposals = model.particle_filter.condition(proposer(data.observations, n_k), data.observations)
-        return z_model.logits(features, proposals)
+def shared_gradients_and_logits(model, seed: int) -> tuple[dict[str, th.Tensor], dict[str, list[float]], th.Tensor]:
+    """:func:`filter_gradients` with the shared pass, and Z's logits of P's proposals read from that same pass (B, n)."""
+    z_model = model.policy.observation_model
+    two_stream, seen = z_model.logits_two_stream, []
+
+    def recording(*args, **kwargs):
+        logits, fooled = two_stream(*args, **kwargs)
+        seen.append(fooled.detach())
+        return logits, fooled
+
+    model.shared_proposal_pass = True
+    z_model.logits_two_stream = recording  # (an instance attribute over the method, removed below)
+    try:
+        grads, logs = filter_gradients(model, seed)
+    finally:
+        del z_model.logits_two_stream
+    if len(seen) != 1:
+        raise RuntimeError(f"expected one shared pass of Z's head in the eager update, saw {len(seen)}")
+    return grads, logs, seen[0]
 
 
 def compare(separate: dict[str, th.Tensor], shared: dict[str, th.Tensor]) -> dict[str, float | str]:
@@ -96,6 +102,7 @@ def main() -> None:
     if not (run / "model.zip").is_file() or not (run / "replay_buffer.pkl").is_file():
         sys.exit(f"{run} has no model.zip and replay_buffer.pkl (a floor_positioning.py run folder)")
     model = DualSMC.load(run / "model.zip", device="cpu")
+    model.compile_update = False  # (the eager losses: what is compared, and what the logits are read from)
     model.load_replay_buffer(run / "replay_buffer.pkl")
     if model.proposer_loss != "adversarial" or model.policy.proposer is None:
         sys.exit(f"the shared pass needs the adversarial proposer; this model has proposer_loss={model.proposer_loss!r}")
@@ -103,9 +110,7 @@ def main() -> None:
     for draw in range(args.draws):
         model.shared_proposal_pass = False
         separate, separate_logs = filter_gradients(model, draw)
-        model.shared_proposal_pass = True
-        shared, shared_logs = filter_gradients(model, draw)
-        logits = proposal_logits(model, draw)
+        shared, shared_logs, logits = shared_gradients_and_logits(model, draw)
         row = {
             "draw": draw,
             **compare(separate, shared),
