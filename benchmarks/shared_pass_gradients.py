@@ -28,25 +28,38 @@ from _results import run_stamp, write_labelled
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def filter_gradients(model, seed: int) -> tuple[dict[str, th.Tensor], dict[str, list[float]]]:
-    """The filter's losses' gradients (by parameter name) and logged values from one replay batch drawn under ``seed``
-    (the global torch and NumPy RNGs seeded first, so both settings see the same batch and draws)."""
+def loss_gradients(model, seed: int, part: str = "filter") -> tuple[dict[str, th.Tensor], dict[str, list[float]], th.Tensor]:
+    """The gradients (by parameter name) of the filter's losses (``part`` "filter") or of the others ("rl"), their
+    logged values, and the next draws of the global RNG and of the RL losses' generator, from one replay batch sampled
+    under ``seed`` (the global torch and NumPy RNGs seeded first, so two settings see the same batch and draws)."""
     from sb3_dualsmc.dualsmc.dualsmc import _backward
 
+    policy = model.policy
     th.manual_seed(seed)
-    np.random.seed(seed)
+    np.random.seed(seed)  # (the replay buffer samples with NumPy)
     data = model.replay_buffer.sample(model.batch_size)
     logs: dict[str, list[float]] = {}
-    model.policy.optimizer.zero_grad(set_to_none=True)
-    for term in model._filter_losses(data, logs):
-        _backward(term)
-    grads = {name: p.grad.clone() for name, p in model.policy.named_parameters() if p.grad is not None}
-    model.policy.optimizer.zero_grad(set_to_none=True)
-    return grads, logs
+    policy.optimizer.zero_grad(set_to_none=True)
+    if model.log_ent_coef is not None:
+        model.log_ent_coef.grad = None
+    generator = th.Generator().manual_seed(seed)  # the RL losses' noise
+    if part == "filter":
+        for term in model._filter_losses(data, logs):
+            _backward(term)
+    elif part == "rl":
+        model._rl_losses(data, logs, generator).backward()
+    else:
+        raise ValueError(f'part must be "filter" or "rl", not {part!r}')
+    grads = {name: p.grad.clone() for name, p in policy.named_parameters() if p.grad is not None}
+    if model.log_ent_coef is not None and model.log_ent_coef.grad is not None:
+        grads["log_ent_coef"] = model.log_ent_coef.grad.clone()
+    policy.optimizer.zero_grad(set_to_none=True)
+    return grads, logs, th.cat([th.rand(1), th.rand(1, generator=generator)])
 
 
 def shared_gradients_and_logits(model, seed: int) -> tuple[dict[str, th.Tensor], dict[str, list[float]], th.Tensor]:
-    """:func:`filter_gradients` with the shared pass, and Z's logits of P's proposals read from that same pass (B, n)."""
+    """:func:`loss_gradients` of the filter with the shared pass, and Z's logits of P's proposals read from that same
+    pass (B, n)."""
     z_model = model.policy.observation_model
     two_stream, seen = z_model.logits_two_stream, []
 
@@ -58,7 +71,7 @@ def shared_gradients_and_logits(model, seed: int) -> tuple[dict[str, th.Tensor],
     model.shared_proposal_pass = True
     z_model.logits_two_stream = recording  # (an instance attribute over the method, removed below)
     try:
-        grads, logs = filter_gradients(model, seed)
+        grads, logs, _ = loss_gradients(model, seed)
     finally:
         del z_model.logits_two_stream
     if len(seen) != 1:
@@ -109,7 +122,7 @@ def main() -> None:
     rows = []
     for draw in range(args.draws):
         model.shared_proposal_pass = False
-        separate, separate_logs = filter_gradients(model, draw)
+        separate, separate_logs, _ = loss_gradients(model, draw)
         shared, shared_logs, logits = shared_gradients_and_logits(model, draw)
         row = {
             "draw": draw,

@@ -1,44 +1,20 @@
 """``compile_update``: the gradient update's losses through ``torch.compile`` give eager's gradients from eager's draws."""
 
 import contextvars
+import sys
+from pathlib import Path
 
-import numpy as np
 import pytest
 import torch as th
 from test_image_policy import image_model
 from tiny import tiny_model
 
 from sb3_dualsmc import DualSMC
-from sb3_dualsmc.dualsmc.dualsmc import _backward
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from shared_pass_gradients import loss_gradients
 
 N_NEGATIVES = 4
-
-
-def update_gradients(
-    model: DualSMC, seed: int, part: str = "filter"
-) -> tuple[dict[str, th.Tensor], dict[str, list[float]], th.Tensor]:
-    """The gradients (by parameter name) of the filter's losses (``part`` "filter") or of the others ("rl"), their
-    logged values, and the next draws of the global RNG and of the RL losses' generator, from one sampled batch under
-    ``seed``."""
-    policy = model.policy
-    th.manual_seed(seed)
-    np.random.seed(seed)  # (the replay buffer samples with NumPy)
-    data = model.replay_buffer.sample(model.batch_size)
-    logs: dict[str, list[float]] = {}
-    policy.optimizer.zero_grad(set_to_none=True)
-    if model.log_ent_coef is not None:
-        model.log_ent_coef.grad = None
-    generator = th.Generator().manual_seed(seed)  # the RL losses' noise
-    if part == "filter":
-        for term in model._filter_losses(data, logs):
-            _backward(term)
-    else:
-        model._rl_losses(data, logs, generator).backward()
-    grads = {name: p.grad.clone() for name, p in policy.named_parameters() if p.grad is not None}
-    if model.log_ent_coef is not None and model.log_ent_coef.grad is not None:
-        grads["log_ent_coef"] = model.log_ent_coef.grad.clone()
-    policy.optimizer.zero_grad(set_to_none=True)
-    return grads, logs, th.cat([th.rand(1), th.rand(1, generator=generator)])
 
 
 CASES = [
@@ -56,9 +32,9 @@ def test_compiled_losses_give_the_eager_gradients_from_the_same_draws(part, kwar
     draws from the global RNG as eager, with the sign-backward ReLU inside the graph."""
     model = tiny_model(discriminator_negatives=N_NEGATIVES, learning_starts=40, **kwargs)
     model.learn(50)
-    eager_grads, eager_logs, eager_next = update_gradients(model, 7, part)
+    eager_grads, eager_logs, eager_next = loss_gradients(model, 7, part)
     model.compile_update = True
-    grads, logs, next_draw = update_gradients(model, 7, part)
+    grads, logs, next_draw = loss_gradients(model, 7, part)
     compiled = model._compiled_filter_losses if part == "filter" else model._compiled_rl_losses
     assert compiled is not None  # (it ran compiled)
     assert th.equal(next_draw, eager_next)

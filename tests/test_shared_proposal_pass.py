@@ -6,7 +6,7 @@ the two separate passes: Z's loss trains Z and not P, P's loss trains P and not 
 import pytest
 import torch as th
 import torch.nn.functional as F
-from test_compile_update import N_NEGATIVES, update_gradients
+from test_compile_update import N_NEGATIVES, loss_gradients
 from test_image_policy import image_model
 from tiny import tiny_model
 
@@ -94,11 +94,11 @@ def test_two_stream_refuses_heads_it_cannot_route() -> None:
 
 
 def gradients_both_ways(model, seed: int) -> tuple[tuple, tuple]:
-    """``update_gradients`` from the same draws with the two passes, then with the shared pass."""
+    """``loss_gradients`` from the same draws with the two passes, then with the shared pass."""
     model.shared_proposal_pass = False
-    separate = update_gradients(model, seed)
+    separate = loss_gradients(model, seed)
     model.shared_proposal_pass = True
-    return separate, update_gradients(model, seed)
+    return separate, loss_gradients(model, seed)
 
 
 def assert_same_gradients(shared: dict, separate: dict, atol: float = 1e-6, atol_of_largest: float = 0.0) -> None:
