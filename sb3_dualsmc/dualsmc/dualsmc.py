@@ -467,7 +467,8 @@ class DualSMC(OffPolicyAlgorithm):
         (:meth:`sb3_dualsmc.common.networks.SplitInputMLP.two_stream`). The same gradients up to float rounding: Z's
         loss trains Z and not P, P's loss trains P and not Z, as before. One env at the paper's floor sizes: 1.34 →
         1.20 GFLOP per update at 8 + 8 negatives (2.32 → 2.04 at 16 + 16), the update 5-12 % faster eager and
-        compiled (docs/results.md, "Sessions 36-37")
+        compiled (docs/results.md, "Sessions 36-37"); the learning curve is not shown different from the two passes'
+        (five seeds each at 8 + 8, p = 0.14; "Session 39")
     :param full_observation: the observation is the true state (wrap the env in ``dualsmc_envs.FullyObserved``):
         plan on it, with the state given as the top-M particles, and train no filter (the paper's sanity check)
     :param planner_entropy_coef: the weight α of −log π in the planner's advantage, A = TD − α log π (eq. 3).
