@@ -329,7 +329,7 @@ def test_changing_hyperparameters_or_parameters_while_the_learner_runs_is_refuse
 
 
 def test_update_process_options_are_validated() -> None:
-    with pytest.raises(ValueError, match="update_process must be True or False"):
+    with pytest.raises(ValueError, match="update_process must be True, False or 'filter'"):
         tiny_model(update_process="yes")
     with pytest.raises(ValueError, match="choose one"):
         tiny_model(update_process=True, async_update=True)

@@ -175,8 +175,31 @@ class _BeliefFields:
         returns = (rewards * discounts * mask).sum(axis=1, keepdims=True)
         return returns, (batch_inds + end) % self.buffer_size, self.gamma ** (end + 1.0).reshape(-1, 1), rewards[:, :1]
 
-    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> BeliefReplayBufferSamples:  # type: ignore[override]
-        env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
+    def sample_indices(self, batch_size: int) -> tuple[np.ndarray, np.ndarray]:
+        """
+        The slots and envs of a batch, drawn from NumPy's global RNG exactly as ``sample`` draws them (SB3's uniform
+        slot over the written rows, then one env per slot), so that :meth:`samples_at` of them is ``sample``'s batch.
+
+        :param batch_size: B
+        :return: slot indices (B,) and env indices (B,)
+        """
+        upper_bound = self.buffer_size if self.full else self.pos
+        batch_inds = np.random.randint(0, upper_bound, size=batch_size)
+        return batch_inds, np.random.randint(0, high=self.n_envs, size=(batch_size,))
+
+    def samples_at(
+        self, batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None = None
+    ) -> BeliefReplayBufferSamples:
+        """The transitions at the given slots (B,) and envs (B,), e.g. of :meth:`sample_indices` drawn elsewhere."""
+        if batch_inds.shape != env_indices.shape:
+            raise ValueError(f"slot indices of shape {batch_inds.shape} and env indices of shape {env_indices.shape}")
+        return self._get_samples(batch_inds, env, env_indices)
+
+    def _get_samples(  # type: ignore[override]
+        self, batch_inds: np.ndarray, env: VecNormalize | None = None, env_indices: np.ndarray | None = None
+    ) -> BeliefReplayBufferSamples:
+        if env_indices is None:
+            env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
         rewards, last, discounts, step_rewards = self._n_step_returns(batch_inds, env_indices, env)  # n = 1: r_t, t, γ
         dones = self.dones[last, env_indices] * (1 - self.timeouts[last, env_indices])
         return BeliefReplayBufferSamples(

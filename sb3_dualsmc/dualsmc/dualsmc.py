@@ -420,6 +420,10 @@ class DualSMC(OffPolicyAlgorithm):
         optimizer states (``train`` called outside ``learn`` updates in this process, with nothing to overlap);
         ``save`` during ``learn`` (a callback) first waits for the pending update. CPU only, without ``VecNormalize``,
         not with ``async_update``; hyperparameters and parameters cannot be changed while it runs.
+        ``"filter"``: the learner runs only the particle filter's losses (Z's and P's, eq. 2), and this process the
+        losses of T, Q, π and α on the same batches, while it would otherwise wait for the learner (where the learner
+        is the slower side: the RL losses are a fifth of the update at the paper's floor sizes). Acting then uses the
+        filter's parameters of one update earlier and the RL networks' of the latest update. Particle filter only.
     :param tune_allocator: at the start of ``learn``, make glibc's malloc keep freed memory for reuse
         (:func:`sb3_dualsmc.common.allocator.retain_freed_memory`), so that the update's few-MB tensors stop
         page-faulting at every update (about 3,000 faults per update at the paper's floor sizes; with one env,
@@ -551,7 +555,7 @@ class DualSMC(OffPolicyAlgorithm):
         mixed_precision: bool | str = "auto",
         parallel_update: bool | str = "auto",
         async_update: bool = False,
-        update_process: bool = False,
+        update_process: bool | str = False,
         tune_allocator: bool | str = "auto",
         compile_planner: bool | str = False,
         compile_filter: bool = False,
@@ -748,8 +752,14 @@ class DualSMC(OffPolicyAlgorithm):
             raise ValueError(f"parallel_update must be True, False or 'auto', got {self.parallel_update!r}")
         if not isinstance(self.async_update, bool | np.bool_):
             raise ValueError(f"async_update must be True or False, got {self.async_update!r}")
-        if not isinstance(self.update_process, bool | np.bool_):
-            raise ValueError(f"update_process must be True or False, got {self.update_process!r}")
+        if not (isinstance(self.update_process, bool | np.bool_) or self.update_process == "filter"):
+            raise ValueError(f"update_process must be True, False or 'filter', got {self.update_process!r}")
+        if self.update_process == "filter" and (self.filter_type != "particle" or self.full_observation):
+            raise ValueError(
+                "update_process='filter' splits the particle filter's losses (Z, P) from the RL losses; this model trains "
+                + ("no filter (full_observation)" if self.full_observation else f"a {self.filter_type!r} filter")
+                + ": use update_process=True"
+            )
         if self.update_process and self.async_update:
             raise ValueError("update_process and async_update are two ways of overlapping the update with acting: choose one")
         if self.tune_allocator not in (True, False, "auto"):
@@ -1515,9 +1525,61 @@ class DualSMC(OffPolicyAlgorithm):
             threads = self._split_threads() or 1
             seed = int(th.randint(2**62, (1,)))  # the learner's random streams, from the model's
             self._learner = start_learner(self, threads, seed, kind=self._learner_kind)
-        self._learner.exchange(gradient_steps, batch_size)
+        if self.update_process == "filter":
+            # This call's batches, drawn here so that the learner's filter updates and the RL updates below train on
+            # the same transitions, as one update of all networks does
+            indices = [self.replay_buffer.sample_indices(batch_size) for _ in range(gradient_steps)]
+            self._learner.exchange(gradient_steps, batch_size, indices)
+            self._train_rl(indices)  # while the learner runs the filter's update on the same batches
+        else:
+            self._learner.exchange(gradient_steps, batch_size)
         if self.num_timesteps >= self._total_timesteps:
             self._learner.wait()  # learn()'s last update: no env step is left to overlap, and on_training_end must see it
+
+    def _train_rl(self, indices: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        """
+        ``update_process="filter"``'s updates in this process: the losses of T, Q, π and α (Algorithm 2, line 6) and
+        the target critic's average, one update per batch of ``indices`` (slot and env indices, (B,) each); the
+        filter's networks (Z, P) get no gradient here, so the optimizer step leaves them (and their moments) to the
+        learner.
+        """
+        policy = self.policy
+        policy.set_training_mode(True)
+        optimizers = [policy.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers.append(self.ent_coef_optimizer)
+        self._update_learning_rate(optimizers)
+        logs: dict[str, list[float]] = {}
+        generator = th.Generator(device=self.device)
+        for batch_inds, env_indices in indices:
+            data = self.replay_buffer.samples_at(batch_inds, env_indices)
+            for opt in optimizers:
+                opt.zero_grad(set_to_none=True)
+            generator.manual_seed(int(th.randint(2**62, (1,))))  # the RL losses' noise, as in train()
+            self._rl_losses(data, logs, generator).backward()
+            for opt in optimizers:
+                opt.step()
+            polyak_update(policy.critic.parameters(), policy.critic_target.parameters(), self.tau)
+        for name, values in logs.items():
+            self.logger.record(f"train/{name}", float(np.mean(values)))
+
+    def _train_filter(self, indices: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        """
+        The learner's side of ``update_process="filter"``: the filter's losses (eq. 2: Z's and P's) and their optimizer
+        step, one update per batch of ``indices`` (slot and env indices, (B,) each, drawn by the actor); T, Q, π and α
+        get no gradient here (the actor trains them, :meth:`_train_rl`).
+        """
+        policy = self.policy
+        policy.set_training_mode(True)
+        self._update_learning_rate([policy.optimizer])
+        logs: dict[str, list[float]] = {}
+        for batch_inds, env_indices in indices:
+            data = self.replay_buffer.samples_at(batch_inds, env_indices)
+            policy.optimizer.zero_grad(set_to_none=True)
+            _backward_all(self._filter_losses(data, logs))
+            policy.optimizer.step()
+            self._n_updates += 1
+        self._record_update_logs(logs)
 
     def _stop_learner(self, keep_state: bool) -> None:
         """End the update process; ``keep_state``: first take in its last update and its optimizer states."""

@@ -245,6 +245,13 @@ class DualSMCPolicy(BasePolicy):
             modules.append(self.state_estimator)
         return modules
 
+    def filter_parameters(self) -> list[th.nn.Parameter]:
+        """The particle filter's trained parameters: the observation model Z's and the proposer P's (each once, e.g. an
+        image encoder they share), in the optimizer's order."""
+        modules = [self.observation_model] + ([self.proposer] if self.proposer is not None else [])
+        ids = {id(p) for m in modules for p in m.parameters()}
+        return [p for group in self.optimizer.param_groups for p in group["params"] if id(p) in ids]
+
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(

@@ -48,12 +48,18 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.logger import Logger
 
+#: Each update's batch as slot and env indices, (B,) each (``update_process="filter"``: drawn by the actor)
+BatchIndices = list[tuple[np.ndarray, np.ndarray]]
+
 #: Seconds between checks that the learner is still alive while waiting for its answer
 _POLL_SECONDS = 1.0
 
 
-def shared_tensors(model: Any) -> list[th.Tensor]:
-    """The tensors that a gradient update changes: every parameter of the policy (with the target critic) and α."""
+def shared_tensors(model: Any, filter_only: bool = False) -> list[th.Tensor]:
+    """The tensors that the learner's updates change: every parameter of the policy (with the target critic) and α;
+    ``filter_only`` (``update_process="filter"``): the particle filter's (Z's and P's) only."""
+    if filter_only:
+        return list(model.policy.filter_parameters())
     tensors = list(model.policy.parameters())
     if model.log_ent_coef is not None:
         tensors.append(model.log_ent_coef)
@@ -161,13 +167,14 @@ class LearnerCore:
         self.model = DualSMC.load(io.BytesIO(model_bytes), device="cpu")
         th.manual_seed(seed)
         np.random.seed(seed % 2**32)
+        self.filter_only = self.model.update_process == "filter"  # (the learner runs the filter's losses only)
         self.model.update_process = False
         self.model.replay_buffer = unpack_buffer(buffer_bytes)
         self.model.set_logger(Logger(folder=None, output_formats=[]))
         self.model._thread_budget = threads
         self.shared = shared
         self.threads = threads
-        self.tensors = shared_tensors(self.model)
+        self.tensors = shared_tensors(self.model, self.filter_only)
 
     def update(self, request: dict[str, Any]) -> dict[str, Any]:
         """Apply the buffer rows of ``request``, run ``train`` on them, publish the parameters; the logs and count."""
@@ -175,7 +182,10 @@ class LearnerCore:
         BufferRows.apply(model.replay_buffer, request["buffer"])
         model._current_progress_remaining = request["progress_remaining"]
         model.num_timesteps = request["num_timesteps"]
-        model.train(request["gradient_steps"], request["batch_size"])
+        if self.filter_only:
+            model._train_filter(request["indices"])
+        else:
+            model.train(request["gradient_steps"], request["batch_size"])
         with th.no_grad():
             th.cat([t.detach().reshape(-1) for t in self.tensors], out=self.shared[request["slot"]])
         logger = model.logger
@@ -252,7 +262,8 @@ class UpdateProcess:
 
     def __init__(self, model: Any, threads: int, seed: int) -> None:
         self.model = model
-        self.tensors = shared_tensors(model)
+        self.filter_only = model.update_process == "filter"
+        self.tensors = shared_tensors(model, self.filter_only)
         flat = th.cat([t.detach().reshape(-1) for t in self.tensors])
         self.shared = th.stack([flat, flat])  # two slots: update k is published in slot k % 2
         self.next_slot = 0
@@ -312,9 +323,12 @@ class UpdateProcess:
         except OSError as error:
             raise RuntimeError(f"DualSMC's update process is gone ({error!r})") from error
 
-    def submit(self, gradient_steps: int, batch_size: int) -> None:
-        """Start the next update on the rows written since the last one (after :meth:`wait`)."""
+    def submit(self, gradient_steps: int, batch_size: int, indices: BatchIndices | None = None) -> None:
+        """Start the next update on the rows written since the last one (after :meth:`wait`); ``indices``: with
+        ``update_process="filter"``, the slot and env indices of each update's batch (drawn by the actor)."""
         assert not self.pending
+        if self.filter_only != (indices is not None):
+            raise ValueError("update_process='filter' sends each update's batch indices, and only it does")
         model = self.model
         request = {
             "buffer": self.rows.take(),
@@ -322,16 +336,17 @@ class UpdateProcess:
             "num_timesteps": model.num_timesteps,
             "gradient_steps": gradient_steps,
             "batch_size": batch_size,
+            "indices": indices,
             "slot": self.next_slot,
         }
         self._ask("update", request)
         self.pending, self.pending_slot, self.next_slot = True, self.next_slot, 1 - self.next_slot
 
-    def exchange(self, gradient_steps: int, batch_size: int) -> None:
+    def exchange(self, gradient_steps: int, batch_size: int, indices: BatchIndices | None = None) -> None:
         """One ``train`` call: wait for the pending update, start the next one, then apply the one waited for (its
         slot is not the one the next update writes)."""
         self._collect()
-        self.submit(gradient_steps, batch_size)
+        self.submit(gradient_steps, batch_size, indices)
         self._apply()
 
     def wait(self) -> None:
@@ -371,6 +386,18 @@ class UpdateProcess:
         self._ask("state", None)
         state = self._receive("state")
         model = self.model
+        if self.filter_only:  # the learner's moments of Z and P; T's, Q's, π's and α's are this process's own
+            optimizer = model.policy.optimizer
+            own, learners = optimizer.state_dict(), state["optimizer"]
+            order = [p for group in optimizer.param_groups for p in group["params"]]  # (a state dict's keys index it)
+            filter_ids = {id(t) for t in self.tensors}
+            for index, param in enumerate(order):
+                if id(param) in filter_ids:
+                    own["state"].pop(index, None)
+                    if index in learners["state"]:
+                        own["state"][index] = learners["state"][index]
+            optimizer.load_state_dict(own)
+            return
         model.policy.optimizer.load_state_dict(state["optimizer"])
         if "ent_coef_optimizer" in state:
             model.ent_coef_optimizer.load_state_dict(state["ent_coef_optimizer"])
@@ -463,8 +490,8 @@ class NoLagLearner(InlineLearner):
     process's run exactly) it measures what the one-update lag alone changes in what is learned.
     """
 
-    def exchange(self, gradient_steps: int, batch_size: int) -> None:
-        self.submit(gradient_steps, batch_size)
+    def exchange(self, gradient_steps: int, batch_size: int, indices: BatchIndices | None = None) -> None:
+        self.submit(gradient_steps, batch_size, indices)
         self._collect()
         self._apply()
 
