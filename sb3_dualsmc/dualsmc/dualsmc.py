@@ -423,7 +423,9 @@ class DualSMC(OffPolicyAlgorithm):
         ``"filter"``: the learner runs only the particle filter's losses (Z's and P's, eq. 2), and this process the
         losses of T, Q, π and α on the same batches, while it would otherwise wait for the learner (where the learner
         is the slower side: the RL losses are a fifth of the update at the paper's floor sizes). Acting then uses the
-        filter's parameters of one update earlier and the RL networks' of the latest update. Particle filter only.
+        filter's parameters of one update earlier and the RL networks' of the latest update. Particle filter only. One
+        env at 8 + 8 negatives on the AMD EPYC with both compiles: 29.1 → 32.0 env steps/s against ``True``
+        (docs/results.md, "Session 39").
     :param tune_allocator: at the start of ``learn``, make glibc's malloc keep freed memory for reuse
         (:func:`sb3_dualsmc.common.allocator.retain_freed_memory`), so that the update's few-MB tensors stop
         page-faulting at every update (about 3,000 faults per update at the paper's floor sizes; with one env,
