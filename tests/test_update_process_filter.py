@@ -176,3 +176,28 @@ def test_both_halves_of_each_update_read_the_same_batch(monkeypatch, one_thread)
     filter_model(True, learning_starts=20).learn(40)
     assert len(read["_train_rl"]) == 20 and read["_train_filter"] == read["_train_rl"]
     assert len(set(read["_train_rl"])) == 20  # a new batch for each update
+
+
+def test_the_two_halves_are_exactly_one_update_of_all_networks(one_thread) -> None:
+    """From the same state, batch and draws, the filter half gives Z and P what ``train``'s whole update gives them,
+    and the RL half gives T, Q (and its target), π and α theirs, bit for bit: the split moves work, not what it
+    computes."""
+    import copy
+
+    model = tiny_model(learning_starts=20)
+    model.learn(40)
+    halves = copy.deepcopy(model)
+    np.random.seed(11)
+    th.manual_seed(12)
+    model.train(1, model.batch_size)  # draws the batch (NumPy), then the RL losses' seed, then the filter's noise
+    np.random.seed(11)
+    indices = [halves.replay_buffer.sample_indices(halves.batch_size)]
+    th.manual_seed(12)
+    th.randint(2**62, (1,))  # (the RL losses' seed, drawn before the filter's noise in train)
+    halves._train_filter(indices)
+    th.manual_seed(12)
+    halves._train_rl(indices)  # (its first draw is that seed)
+    whole, split = snapshot(model), snapshot(halves)
+    assert whole.keys() == split.keys()
+    for name in whole:
+        assert th.equal(whole[name], split[name]), name
