@@ -41,7 +41,7 @@ from sb3_dualsmc.common.particle_filter import (
 )
 from sb3_dualsmc.common.planner import PlanResult, SMCPlanner
 from sb3_dualsmc.dualsmc.policies import CnnPolicy, DualSMCPolicy, MlpPolicy, MultiInputPolicy
-from sb3_dualsmc.dualsmc.update_process import UpdateProcess, start_learner
+from sb3_dualsmc.dualsmc.update_process import BatchIndices, UpdateProcess, start_learner
 
 SelfDualSMC = TypeVar("SelfDualSMC", bound="DualSMC")
 
@@ -1538,7 +1538,7 @@ class DualSMC(OffPolicyAlgorithm):
         if self.num_timesteps >= self._total_timesteps:
             self._learner.wait()  # learn()'s last update: no env step is left to overlap, and on_training_end must see it
 
-    def _train_rl(self, indices: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    def _train_rl(self, indices: BatchIndices) -> None:
         """
         ``update_process="filter"``'s updates in this process: the losses of T, Q, π and α (Algorithm 2, line 6) and
         the target critic's average, one update per batch of ``indices`` (slot and env indices, (B,) each); the
@@ -1565,7 +1565,7 @@ class DualSMC(OffPolicyAlgorithm):
         for name, values in logs.items():
             self.logger.record(f"train/{name}", float(np.mean(values)))
 
-    def _train_filter(self, indices: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    def _train_filter(self, indices: BatchIndices) -> None:
         """
         The learner's side of ``update_process="filter"``: the filter's losses (eq. 2: Z's and P's) and their optimizer
         step, one update per batch of ``indices`` (slot and env indices, (B,) each, drawn by the actor); T, Q, π and α

@@ -510,6 +510,7 @@ def start_learner(model: Any, threads: int, seed: int, kind: str = "process") ->
 
 __all__ = [
     "LEARNERS",
+    "BatchIndices",
     "BufferRows",
     "InlineLearner",
     "LearnerCore",
