@@ -1494,11 +1494,21 @@ class DualSMC(OffPolicyAlgorithm):
             return max(1, (self._thread_budget or th.get_num_threads()) // 2)
         return self._parallel_threads()
 
-    def _apply_update(self, optimizers: list[th.optim.Optimizer]) -> None:
+    def _update_optimizers(self) -> list[th.optim.Optimizer]:
+        """The optimizers of a gradient update: all networks' and, with a learned entropy coefficient, α's."""
+        if self.ent_coef_optimizer is None:
+            return [self.policy.optimizer]
+        return [self.policy.optimizer, self.ent_coef_optimizer]
+
+    def _step_optimizers(self, optimizers: list[th.optim.Optimizer]) -> None:
         """The optimizer step of one gradient update (Algorithm 2, line 6) and the critic target's Polyak average."""
         for opt in optimizers:
             opt.step()
         polyak_update(self.policy.critic.parameters(), self.policy.critic_target.parameters(), self.tau)
+
+    def _apply_update(self, optimizers: list[th.optim.Optimizer]) -> None:
+        """:meth:`_step_optimizers`, counted as one update."""
+        self._step_optimizers(optimizers)
         self._n_updates += 1
 
     def _record_update_logs(self, logs: dict[str, list[float]]) -> None:
@@ -1545,11 +1555,8 @@ class DualSMC(OffPolicyAlgorithm):
         filter's networks (Z, P) get no gradient here, so the optimizer step leaves them (and their moments) to the
         learner.
         """
-        policy = self.policy
-        policy.set_training_mode(True)
-        optimizers = [policy.optimizer]
-        if self.ent_coef_optimizer is not None:
-            optimizers.append(self.ent_coef_optimizer)
+        self.policy.set_training_mode(True)
+        optimizers = self._update_optimizers()
         self._update_learning_rate(optimizers)
         logs: dict[str, list[float]] = {}
         generator = th.Generator(device=self.device)
@@ -1559,11 +1566,8 @@ class DualSMC(OffPolicyAlgorithm):
                 opt.zero_grad(set_to_none=True)
             generator.manual_seed(int(th.randint(2**62, (1,))))  # the RL losses' noise, as in train()
             self._rl_losses(data, logs, generator).backward()
-            for opt in optimizers:
-                opt.step()
-            polyak_update(policy.critic.parameters(), policy.critic_target.parameters(), self.tau)
-        for name, values in logs.items():
-            self.logger.record(f"train/{name}", float(np.mean(values)))
+            self._step_optimizers(optimizers)  # (counted by the learner's filter half of the same update)
+        self._record_update_logs(logs)
 
     def _train_filter(self, indices: BatchIndices) -> None:
         """
@@ -1602,9 +1606,7 @@ class DualSMC(OffPolicyAlgorithm):
         self._finish_update()  # the update that async_update left running during the last env step
         policy = self.policy
         policy.set_training_mode(True)
-        optimizers = [policy.optimizer]
-        if self.ent_coef_optimizer is not None:
-            optimizers.append(self.ent_coef_optimizer)
+        optimizers = self._update_optimizers()
         self._update_learning_rate(optimizers)
         logs: dict[str, list[float]] = {}
         per_thread = self._parallel_threads()
