@@ -19,7 +19,9 @@ from its first step), so that one-time costs such as ``compile_planner``'s compi
 are the first steps of the same ``learn`` call, timed from the end of the last of them, because each ``learn`` with
 ``update_process`` starts (and compiles) a new learner. With ``update_process`` the gradient update is timed in this
 process (the learner's own work, one update back to back, at the learner's intra-op threads: half of ``--threads``),
-and ``learner_wait_ms`` is the actor's mean wait for the learner per update over the timed ``learn`` steps (near 0:
+with ``update_process="filter"`` also each half of it (``learner_filter_update_ms``: the learner's Z and P losses
+and step; ``actor_rl_update_ms``: the acting process's T, Q, π and α losses, step and target average, since session
+40), and ``learner_wait_ms`` is the actor's mean wait for the learner per update over the timed ``learn`` steps (near 0:
 acting bounds the split; near the update's own time: the learner does).
 """
 
@@ -109,6 +111,10 @@ def main() -> None:
     if model.update_process:
         th.set_num_threads(max(1, threads // 2))
     results["update_ms"] = timed(lambda: model.train(1, 64), 50)
+    if model.update_process == "filter":  # each half of the split update, each at its process's share of the threads
+        buffer = model.replay_buffer
+        results["learner_filter_update_ms"] = timed(lambda: model._train_filter([buffer.sample_indices(64)]), 50)
+        results["actor_rl_update_ms"] = timed(lambda: model._train_rl([buffer.sample_indices(64)]), 50)
     th.set_num_threads(threads)
     results["acting_ms_per_env_step"] = results["acting_ms"] / args.n_envs
     results["deterministic_acting_ms_per_env_step"] = results["deterministic_acting_ms"] / args.n_envs
