@@ -28,6 +28,9 @@ from sb3_dualsmc import DualSMC
 
 def census(run_dir: Path, samples: int, seed: int) -> dict[str, float | int]:
     """The figures of one run folder, from ``samples`` transitions drawn with NumPy's and torch's RNG seeded ``seed``."""
+    for name in ("model.zip", "replay_buffer.pkl"):
+        if not (run_dir / name).exists():
+            raise FileNotFoundError(f"{run_dir / name} not found: --runs takes floor_positioning.py run folders")
     model = DualSMC.load(run_dir / "model.zip", device="cpu")
     model.load_replay_buffer(run_dir / "replay_buffer.pkl")
     np.random.seed(seed)
@@ -71,9 +74,6 @@ def main() -> None:
     results = json.loads(out.read_text()) if out.exists() else {}
     for run in args.runs:
         run_dir = Path(run)
-        for name in ("model.zip", "replay_buffer.pkl"):
-            if not (run_dir / name).exists():
-                raise FileNotFoundError(f"{run_dir / name} not found: --runs takes floor_positioning.py run folders")
         figures = census(run_dir, args.samples, args.seed)
         print(run_dir.name, " ".join(f"{key} {value:.4g}" for key, value in figures.items()))
         results[run_dir.name] = {**figures, "seed": args.seed}
