@@ -40,10 +40,9 @@ def census(run_dir: Path, samples: int, seed: int) -> dict[str, float | int]:
     with th.inference_mode():
         mean, log_std = actor.distribution(data.top_states, data.belief_mean)
         _, log_pi = actor.sample(data.top_states, data.belief_mean)
-        alpha = model.log_ent_coef.exp() if model.log_ent_coef is not None else model.ent_coef_tensor
         figures = {
             "num_timesteps": int(model.num_timesteps),
-            "alpha": float(alpha),
+            "alpha": float(model.entropy_coefficient()),
             "pi_std": float(log_std.exp().mean()),
             "pi_abs_mean_action": float(th.tanh(mean).abs().mean()),
             "log_pi": float(log_pi.mean()),
@@ -51,7 +50,7 @@ def census(run_dir: Path, samples: int, seed: int) -> dict[str, float | int]:
         }
     # The rewards of every transition written (not a sample): how often exploration reached each target
     buffer = model.replay_buffer
-    rewards = buffer.rewards[: buffer.buffer_size if buffer.full else buffer.pos].reshape(-1)
+    rewards = buffer.rewards[: buffer.size()].reshape(-1)
     figures["transitions"] = int(rewards.size)
     figures["reward_mean"] = float(rewards.mean())
     figures["reached_target"] = int((rewards > 0).sum())

@@ -1127,10 +1127,14 @@ class DualSMC(OffPolicyAlgorithm):
         estimate) rather than on the top-M particles and the mean."""
         return self.planner_type == "smcp" or isinstance(self.particle_filter, ObservedStateFilter)
 
+    def entropy_coefficient(self) -> th.Tensor:
+        """SAC's entropy coefficient α (learned, or the fixed ``ent_coef``), detached: a 0-d or (1,) tensor."""
+        return self.log_ent_coef.detach().exp() if self.log_ent_coef is not None else self.ent_coef_tensor
+
     def _planner_alpha(self) -> float | th.Tensor:
         if self.planner_entropy_coef != "auto":
             return float(self.planner_entropy_coef)
-        return self.log_ent_coef.detach().exp() if self.log_ent_coef is not None else self.ent_coef_tensor
+        return self.entropy_coefficient()
 
     def _count_degenerate(self, degenerate: th.Tensor) -> None:
         """Count (and at verbose >= 2 report) the beliefs whose weights fell back to uniform; ``degenerate``: (E,) bools."""
@@ -1440,7 +1444,7 @@ class DualSMC(OffPolicyAlgorithm):
         detached, and Q scores π's actions with its parameters frozen). Their noise comes from ``generator``.
         """
         policy = self.policy
-        ent_coef = self.log_ent_coef.detach().exp() if self.log_ent_coef is not None else self.ent_coef_tensor
+        ent_coef = self.entropy_coefficient()
         inputs = (
             *self._belief_input(data.next_belief_mean, data.next_top_states),
             *self._belief_input(data.belief_mean, data.top_states),
