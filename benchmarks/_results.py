@@ -31,6 +31,27 @@ def load_result(path: str | Path) -> dict[str, Any]:
     return json.loads(p.read_text())
 
 
+def load_run(run_dir: str | Path, with_buffer: bool = False) -> Any:
+    """
+    The DualSMC model of a ``floor_positioning.py``-style run folder on the CPU: its checkpoint ``model.zip`` with the
+    replay buffer ``replay_buffer.pkl`` it was saved with (``with_buffer``), or with a one-slot buffer.
+
+    :raises FileNotFoundError: naming the missing file, where the folder lacks the checkpoint or (``with_buffer``) the
+        buffer
+    """
+    from sb3_dualsmc import DualSMC
+
+    run_dir = Path(run_dir)
+    for name in ("model.zip", "replay_buffer.pkl") if with_buffer else ("model.zip",):
+        if not (run_dir / name).is_file():
+            raise FileNotFoundError(f"{run_dir / name} not found: expected a run folder (model.zip, replay_buffer.pkl)")
+    if not with_buffer:
+        return DualSMC.load(run_dir / "model.zip", buffer_size=1, device="cpu")
+    model = DualSMC.load(run_dir / "model.zip", device="cpu")
+    model.load_replay_buffer(run_dir / "replay_buffer.pkl")
+    return model
+
+
 def paper_sizes_model(n_envs: int, seed: int, kwargs: dict[str, Any], device: str = "cpu") -> Any:
     """
     DualSMC on FloorPositioning-v0 at :data:`PAPER_FLOOR_SIZES` with ``n_envs`` envs acted for in one batch and one

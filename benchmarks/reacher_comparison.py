@@ -93,18 +93,6 @@ class TrueLikelihood(th.nn.Module):
         return p.log() - (-p).log1p()
 
 
-def load_run(run_dir: Path | str, with_buffer: bool = False) -> Any:
-    """The DualSMC model of a run folder on the CPU, with its replay buffer (``with_buffer``) or a 1-slot one."""
-    from sb3_dualsmc import DualSMC
-
-    run_dir = Path(run_dir)
-    if not with_buffer:
-        return DualSMC.load(run_dir / "model.zip", buffer_size=1, device="cpu")
-    model = DualSMC.load(run_dir / "model.zip", device="cpu")
-    model.load_replay_buffer(run_dir / "replay_buffer.pkl")
-    return model
-
-
 def _prepare(method: str, model: Any) -> Any:
     """A method's change to a built or loaded model: the oracle filter's likelihood in place of Z."""
     if method == "dualsmc_true_likelihood":

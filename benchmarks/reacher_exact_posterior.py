@@ -112,8 +112,9 @@ def main() -> None:
     th.set_num_threads(1)
     import dualsmc_envs  # noqa: F401  (registers the domain)
     import gymnasium as gym
+    from _results import load_run  # benchmarks/_results.py (on sys.path)
     from dualsmc_envs.modified_reacher import ModifiedReacherEnv
-    from reacher_comparison import TrueLikelihood, load_run  # benchmarks/ (the script's folder is on sys.path)
+    from reacher_comparison import TrueLikelihood  # benchmarks/ (the script's folder is on sys.path)
     from reacher_filter_probe import expert_action
 
     model = load_run(args.run_dir)

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import torch as th
-from reacher_comparison import load_run, target_belief_over_time  # benchmarks/ (the script's folder is on sys.path)
+from _results import load_run  # benchmarks/ (the script's folder is on sys.path)
+from reacher_comparison import target_belief_over_time  # benchmarks/ (the script's folder is on sys.path)
 
 ROOT = Path(__file__).resolve().parents[1]
 STEPS = (0, 1, 3, 5, 10, 15, 25, 49)

@@ -117,7 +117,7 @@ def main() -> None:
     th.set_num_threads(1)
     th.manual_seed(0)
     import dualsmc_envs  # noqa: F401  (registers the domain)
-    from reacher_comparison import load_run  # benchmarks/ (the script's folder is on sys.path)
+    from _results import load_run  # benchmarks/ (the script's folder is on sys.path)
 
     run_dir = Path(args.run_dir)
     model = load_run(run_dir, with_buffer=True)

@@ -41,7 +41,7 @@ def main() -> None:
     th.set_num_threads(1)
     import dualsmc_envs  # noqa: F401  (registers the domain)
     import gymnasium as gym
-    from reacher_comparison import load_run  # benchmarks/ (the script's folder is on sys.path)
+    from _results import load_run  # benchmarks/ (the script's folder is on sys.path)
 
     model = load_run(args.run_dir)
     model.record_plans = True  # keeps each predict's belief summary (with the LSTM state before o_t)

@@ -22,17 +22,12 @@ from pathlib import Path
 
 import numpy as np
 import torch as th
-
-from sb3_dualsmc import DualSMC
+from _results import load_run  # benchmarks/ (the script's folder is on sys.path)
 
 
 def census(run_dir: Path, samples: int, seed: int) -> dict[str, float | int]:
     """The figures of one run folder, from ``samples`` transitions drawn with NumPy's and torch's RNG seeded ``seed``."""
-    for name in ("model.zip", "replay_buffer.pkl"):
-        if not (run_dir / name).exists():
-            raise FileNotFoundError(f"{run_dir / name} not found: --runs takes floor_positioning.py run folders")
-    model = DualSMC.load(run_dir / "model.zip", device="cpu")
-    model.load_replay_buffer(run_dir / "replay_buffer.pkl")
+    model = load_run(run_dir, with_buffer=True)
     np.random.seed(seed)
     th.manual_seed(seed)
     data = model.replay_buffer.sample(samples)

@@ -23,7 +23,7 @@ import numpy as np
 import torch as th
 
 # benchmarks/_results.py (the script's folder is on sys.path)
-from _results import run_stamp, write_labelled
+from _results import load_run, run_stamp, write_labelled
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -109,14 +109,12 @@ def main() -> None:
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "shared_pass_gradients.json"))
     args = parser.parse_args()
     th.set_num_threads(args.threads)
-    from sb3_dualsmc import DualSMC
-
     run = Path(args.run_dir)
-    if not (run / "model.zip").is_file() or not (run / "replay_buffer.pkl").is_file():
-        sys.exit(f"{run} has no model.zip and replay_buffer.pkl (a floor_positioning.py run folder)")
-    model = DualSMC.load(run / "model.zip", device="cpu")
+    try:
+        model = load_run(run, with_buffer=True)
+    except FileNotFoundError as error:
+        sys.exit(str(error))
     model.compile_update = False  # (the eager losses: what is compared, and what the logits are read from)
-    model.load_replay_buffer(run / "replay_buffer.pkl")
     if model.proposer_loss != "adversarial" or model.policy.proposer is None:
         sys.exit(f"the shared pass needs the adversarial proposer; this model has proposer_loss={model.proposer_loss!r}")
     rows = []

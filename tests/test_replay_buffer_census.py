@@ -50,3 +50,21 @@ def test_a_folder_without_a_replay_buffer_is_refused(run_dir, tmp_path):
     with pytest.raises(FileNotFoundError, match=r"replay_buffer\.pkl not found"):
         census(tmp_path, 16, 0)
     assert np.isfinite(census(folder, 16, 0)["log_pi"])
+
+
+def test_load_run_reads_the_checkpoint_with_or_without_its_buffer(run_dir, tmp_path):
+    """``_results.load_run`` (census, shared_pass_gradients.py and the Reacher probes): the saved weights, and the saved
+    buffer only when asked for; a folder without the checkpoint is refused by name."""
+    import torch as th
+    from _results import load_run
+
+    folder, model = run_dir
+    with_buffer, without = load_run(folder, with_buffer=True), load_run(folder)
+    assert with_buffer.replay_buffer.pos == model.replay_buffer.pos == 40
+    assert np.array_equal(with_buffer.replay_buffer.rewards, model.replay_buffer.rewards)
+    assert without.replay_buffer.buffer_size == 1 and without.replay_buffer.pos == 0
+    for loaded in (with_buffer, without):
+        for name, value in model.policy.state_dict().items():
+            assert th.equal(loaded.policy.state_dict()[name], value), name
+    with pytest.raises(FileNotFoundError, match=r"model\.zip not found"):
+        load_run(tmp_path)
